@@ -1,0 +1,30 @@
+"""tsoft_jax: the t-soft update of target networks in JAX.
+
+A pure, jit- and vmap-friendly replacement of `optax.incremental_update`
+(Polyak averaging) that is robust to outlier jumps of the online network
+(Kobayashi & Ilboudo, Neural Networks 2021).
+"""
+
+from tsoft_jax._presets import PRESETS, TargetUpdateConfig, preset, stack_configs
+from tsoft_jax._update import (
+  TSoftState,
+  init_tsoft_state,
+  tsoft_incremental_update,
+  tsoft_periodic_update,
+  tsoft_statistics,
+)
+
+__version__ = "0.1.0"
+
+__all__ = [
+  "PRESETS",
+  "TSoftState",
+  "TargetUpdateConfig",
+  "__version__",
+  "init_tsoft_state",
+  "preset",
+  "stack_configs",
+  "tsoft_incremental_update",
+  "tsoft_periodic_update",
+  "tsoft_statistics",
+]

@@ -1,0 +1,322 @@
+"""The t-soft update of target networks (Kobayashi & Ilboudo, 2021).
+
+A robust, Student-t replacement of Polyak averaging
+(`optax.incremental_update`): each parameter leaf i of the target moves
+towards the online network at its own rate tau_i, which shrinks when the
+online leaf jumps far from the target (relative to the leaf's running
+scale sigma_i) and grows when it stays close.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import chex
+import jax
+import jax.numpy as jnp
+
+from tsoft_jax import _validation
+
+_STAT_DTYPE = jnp.float32
+
+
+class TSoftState(NamedTuple):
+  """Per-leaf statistics of the t-soft update.
+
+  Each field is a pytree with the structure of the parameters holding one
+  float32 (or int32) scalar per leaf (None where the parameters have None).
+
+  Attributes:
+    weight_sum: W_i, the decayed sum of past Student-t weights (eq. 10).
+    sigma2: sigma^2_i, the running scale of Delta^2_i (eq. 12).
+    rate: tau_i applied at the last update (eq. 11), for diagnostics; it holds
+      tau before the first update.
+    skipped: how many updates of the leaf were rejected because the online
+      leaf was not finite.
+  """
+
+  weight_sum: chex.ArrayTree
+  sigma2: chex.ArrayTree
+  rate: chex.ArrayTree
+  skipped: chex.ArrayTree
+
+
+def init_tsoft_state(
+  params: chex.ArrayTree,
+  tau: chex.Numeric,
+  *,
+  sigma2_init: float = 1e-8,
+) -> TSoftState:
+  """Initialises the t-soft statistics for a parameter tree (Alg. 1, l. 4-5).
+
+  Examples:
+    >>> import jax.numpy as jnp
+    >>> import tsoft_jax
+    >>> params = {"w": jnp.zeros((2, 3)), "b": jnp.zeros(3)}
+    >>> state = tsoft_jax.init_tsoft_state(params, tau=0.5)
+    >>> float(state.weight_sum["w"])  # (1 - tau) / tau
+    1.0
+
+  Args:
+    params: the (online or target) parameters; only their structure is used.
+    tau: the default update rate, in (0, 1]. May be traced (a concrete value
+      is checked; a traced one cannot be).
+    sigma2_init: initial sigma^2_i (the paper's "sigma_i = epsilon << 1").
+
+  Returns:
+    A `TSoftState` with W_i = (1 - tau) / tau, sigma^2_i = sigma2_init,
+    tau_i = tau and no skipped updates for every leaf.
+  """
+  _validation.check_tau(tau)
+  for path, leaf in _validation.leaves_with_paths(params):
+    if leaf is not None:
+      _validation.check_float_leaf(path, "params", leaf)
+  tau = jnp.asarray(tau, _STAT_DTYPE)
+
+  def per_leaf(value):
+    def make(leaf):
+      return None if leaf is None else jnp.broadcast_to(value, ())
+
+    return jax.tree.map(make, params, is_leaf=_validation.is_none)
+
+  return TSoftState(
+    weight_sum=per_leaf((1.0 - tau) / tau),
+    sigma2=per_leaf(jnp.asarray(sigma2_init, _STAT_DTYPE)),
+    rate=per_leaf(tau),
+    skipped=per_leaf(jnp.zeros((), jnp.int32)),
+  )
+
+
+def _rates(
+  delta2: jax.Array,
+  weight_sum: jax.Array,
+  sigma2: jax.Array,
+  tau: jax.Array,
+  inv_nu: jax.Array,
+  eps: float,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+  """tau_i, the new sigma^2_i and the new W_i from Delta^2_i (eqs. 9-12).
+
+  w_i = (nu + 1) / (nu + x) is written as (1 + 1/nu) / (1 + x/nu), which is
+  finite at nu = inf and gives w_i = 1 exactly there.
+  """
+  x = delta2 / (sigma2 + eps)
+  weight = (1.0 + inv_nu) / (1.0 + x * inv_nu)
+  # W_i = 0 only when tau = 1: the hard update, whatever w_i (even w_i = 0).
+  rate = jnp.where(weight_sum > 0, weight / (weight_sum + weight), 1.0)
+  rate_sigma = tau * weight / (1.0 + inv_nu)
+  new_sigma2 = (1.0 - rate_sigma) * sigma2 + rate_sigma * delta2
+  new_weight_sum = (1.0 - tau) * (weight_sum + weight)
+  return rate, new_sigma2, new_weight_sum
+
+
+def tsoft_incremental_update(
+  online: chex.ArrayTree,
+  target: chex.ArrayTree,
+  state: TSoftState,
+  tau: chex.Numeric,
+  nu: chex.Numeric,
+  *,
+  eps: float = 1e-8,
+) -> tuple[chex.ArrayTree, TSoftState]:
+  """One t-soft update of a target network (Alg. 1, l. 9-16).
+
+  For every leaf i (a weight or a bias of a layer)::
+
+    Delta^2_i = mean((theta_i - phi_i)^2)                       (eq. 8)
+    w_i       = (nu + 1) / (nu + Delta^2_i / (sigma^2_i + eps)) (eq. 9)
+    tau_i     = w_i / (W_i + w_i)                               (eq. 11)
+    phi_i    <- (1 - tau_i) phi_i + tau_i theta_i               (eq. 11)
+    sigma^2_i <- (1 - tau w_i nu/(nu+1)) sigma^2_i
+                 + tau w_i nu/(nu+1) Delta^2_i                  (eq. 12)
+    W_i      <- (1 - tau) (W_i + w_i)                           (eq. 10)
+
+  With `nu = inf` every w_i is 1 and tau_i = tau: the soft update
+  (`optax.incremental_update`). With `tau = 1`, W_i = 0 and tau_i = 1: the
+  hard update (a copy), for any `nu`.
+
+  Examples:
+    >>> import jax.numpy as jnp
+    >>> import tsoft_jax
+    >>> online = {"w": jnp.ones(4)}
+    >>> target = {"w": jnp.zeros(4)}
+    >>> state = tsoft_jax.init_tsoft_state(target, tau=0.5)
+    >>> soft, _ = tsoft_jax.tsoft_incremental_update(
+    ...     online, target, state, tau=0.5, nu=float("inf"))
+    >>> soft["w"].tolist()
+    [0.5, 0.5, 0.5, 0.5]
+    >>> robust, state = tsoft_jax.tsoft_incremental_update(
+    ...     online, target, state, tau=0.5, nu=1.0)
+    >>> bool(robust["w"][0] < 1e-6)  # a jump far above sigma is rejected
+    True
+
+  Args:
+    online: the online (main) parameters theta. Leaves may be of any float
+      dtype, or None.
+    target: the target parameters phi, with the structure and shapes of
+      `online`. Each new target leaf keeps the dtype of the old one.
+    state: the `TSoftState` from `init_tsoft_state` or a previous call.
+    tau: the default update rate, in (0, 1]. A Python float or a JAX scalar;
+      it may be traced (under `jit` or `vmap`), and then it cannot be checked.
+    nu: the degrees of freedom, > 0; `math.inf` gives the soft update. May be
+      traced, and then it cannot be checked.
+    eps: guards the sigma^2 denominator.
+
+  Returns:
+    `(new_target, new_state)`. A leaf whose online value is not finite keeps
+    its target and statistics, and its `skipped` count grows by one.
+
+  Raises:
+    ValueError: if the trees' structures or a leaf's shapes differ, or if a
+      concrete `tau` is outside (0, 1] or a concrete `nu` is not > 0.
+    TypeError: if a leaf is not of a floating dtype.
+
+  References:
+    Kobayashi & Ilboudo, "t-Soft Update of Target Network for Deep
+    Reinforcement Learning", Neural Networks 136, 2021
+    (https://arxiv.org/abs/2008.10861).
+  """
+  _validation.check_tau(tau)
+  _validation.check_nu(nu)
+  _validation.check_same_structure(online, target, "online", "target")
+  for field, name in zip(state, TSoftState._fields, strict=True):
+    _validation.check_same_structure(target, field, "target", f"state.{name}")
+
+  tau = jnp.asarray(tau, _STAT_DTYPE)
+  inv_nu = 1.0 / jnp.asarray(nu, _STAT_DTYPE)
+
+  paths = [p for p, _ in _validation.leaves_with_paths(target)]
+  online_leaves = jax.tree.leaves(online, is_leaf=_validation.is_none)
+  target_leaves, treedef = jax.tree.flatten(target, is_leaf=_validation.is_none)
+  stat_leaves = [jax.tree.leaves(f, is_leaf=_validation.is_none) for f in state]
+  for path, theta, phi in zip(paths, online_leaves, target_leaves, strict=True):
+    _validation.check_leaf_pair(path, theta, phi)
+
+  # None and zero-size leaves pass through with their statistics.
+  active = [i for i, phi in enumerate(target_leaves) if phi is not None and jnp.size(phi) > 0]
+  new_target = list(target_leaves)
+  new_stats = [list(f) for f in stat_leaves]
+  if active:
+    thetas = [_compute_view(online_leaves[i], target_leaves[i]) for i in active]
+    phis = [_compute_view(target_leaves[i], target_leaves[i]) for i in active]
+    # The per-leaf scalar algebra runs on stacked vectors: one small fused
+    # kernel for all leaves instead of a dozen scalar kernels per leaf.
+    delta2 = jnp.stack(
+      [jnp.mean(jnp.square(t - p)).astype(_STAT_DTYPE) for t, p in zip(thetas, phis, strict=True)]
+    )
+    weight_sum, sigma2, old_rate, skipped = (
+      jnp.stack([jnp.asarray(f[i]) for i in active]) for f in stat_leaves
+    )
+    finite = jnp.isfinite(delta2)
+    rate, sigma2_next, weight_sum_next = _rates(
+      jnp.where(finite, delta2, 0.0), weight_sum, sigma2, tau, inv_nu, eps
+    )
+    applied = jnp.where(finite, rate, 0.0)
+    updated_stats = (
+      jnp.where(finite, weight_sum_next, weight_sum),
+      jnp.where(finite, sigma2_next, sigma2),
+      jnp.where(finite, rate, old_rate),
+      skipped + (~finite).astype(jnp.int32),
+    )
+    for k, i in enumerate(active):
+      theta, phi = thetas[k], phis[k]
+      r = applied[k].astype(phi.dtype)
+      # The expression of optax.incremental_update, so nu = inf matches it to
+      # rounding; the select masks theta's NaN/Inf on a skipped leaf.
+      blended = jnp.where(finite[k], r * theta + (1.0 - r) * phi, phi)
+      new_target[i] = blended.astype(jnp.result_type(target_leaves[i]))
+      for field, values in zip(new_stats, updated_stats, strict=True):
+        field[i] = values[k]
+
+  unflatten = lambda leaves: jax.tree.unflatten(treedef, leaves)
+  return unflatten(new_target), TSoftState(*(unflatten(f) for f in new_stats))
+
+
+def _compute_view(leaf: Any, target_leaf: Any) -> jax.Array:
+  """`leaf` in the dtype the update is computed in: float32 or wider."""
+  dtype = jnp.promote_types(jnp.result_type(target_leaf), _STAT_DTYPE)
+  return jnp.asarray(leaf).astype(dtype)
+
+
+def tsoft_periodic_update(
+  online: chex.ArrayTree,
+  target: chex.ArrayTree,
+  state: TSoftState,
+  step: chex.Numeric,
+  period: chex.Numeric,
+  tau: chex.Numeric,
+  nu: chex.Numeric,
+  *,
+  eps: float = 1e-8,
+) -> tuple[chex.ArrayTree, TSoftState]:
+  """The t-soft update applied every `period` steps (the interval n, Alg. 1 l. 8).
+
+  Updates when `step % period == 0` and otherwise returns `target` and
+  `state` unchanged, like `optax.periodic_update`. All of `step`, `period`,
+  `tau` and `nu` may be traced; under `vmap` over `period` both branches run
+  and the result is selected.
+
+  Examples:
+    >>> import jax.numpy as jnp
+    >>> import tsoft_jax
+    >>> online, target = {"w": jnp.ones(2)}, {"w": jnp.zeros(2)}
+    >>> state = tsoft_jax.init_tsoft_state(target, tau=1.0)
+    >>> kept, _ = tsoft_jax.tsoft_periodic_update(
+    ...     online, target, state, step=1, period=3, tau=1.0, nu=float("inf"))
+    >>> kept["w"].tolist()
+    [0.0, 0.0]
+
+  Args:
+    online: the online parameters.
+    target: the target parameters.
+    state: the `TSoftState`.
+    step: the number of online updates so far (an integer).
+    period: update every `period` steps, >= 1.
+    tau: the default update rate, in (0, 1].
+    nu: the degrees of freedom, > 0 (inf: soft update).
+    eps: guards the sigma^2 denominator.
+
+  Returns:
+    `(new_target, new_state)`.
+  """
+  _validation.check_period(period)
+  return jax.lax.cond(
+    jnp.mod(step, period) == 0,
+    lambda: tsoft_incremental_update(online, target, state, tau, nu, eps=eps),
+    lambda: (target, state),
+  )
+
+
+def tsoft_statistics(state: TSoftState) -> dict[str, jax.Array]:
+  """Mean / min / max over leaves of tau_i and sigma^2_i (the paper's Fig. 6).
+
+  None leaves are not counted; a zero-size leaf keeps its initial statistics
+  (rate tau). Works under `jit` and `vmap`, and on a state batched along a
+  leading axis (the statistics are then per batch entry).
+
+  Examples:
+    >>> import jax.numpy as jnp
+    >>> import tsoft_jax
+    >>> state = tsoft_jax.init_tsoft_state({"w": jnp.zeros(3)}, tau=0.25)
+    >>> float(tsoft_jax.tsoft_statistics(state)["rate_mean"])
+    0.25
+
+  Args:
+    state: a `TSoftState`.
+
+  Returns:
+    A dict with `rate_mean`, `rate_min`, `rate_max`, `sigma2_mean`,
+    `sigma2_min`, `sigma2_max` (float32 scalars) and `skipped` (the total of
+    skipped leaf updates, int32).
+  """
+  rates = jnp.stack(jax.tree.leaves(state.rate))
+  sigma2 = jnp.stack(jax.tree.leaves(state.sigma2))
+  return {
+    "rate_mean": jnp.mean(rates, axis=0),
+    "rate_min": jnp.min(rates, axis=0),
+    "rate_max": jnp.max(rates, axis=0),
+    "sigma2_mean": jnp.mean(sigma2, axis=0),
+    "sigma2_min": jnp.min(sigma2, axis=0),
+    "sigma2_max": jnp.max(sigma2, axis=0),
+    "skipped": jnp.sum(jnp.stack(jax.tree.leaves(state.skipped)), axis=0),
+  }
