@@ -186,6 +186,45 @@ def format_row(r: dict) -> str:
   )
 
 
+def kernel_rates(reps: int) -> None:
+  """Why the goals are hard on XLA:CPU: a reduction streams slower than an elementwise loop.
+
+  Each kernel runs inside a scan with a carried scalar, so nothing is loop-invariant.
+  """
+  print("\n| kernel (in-scan) | elements | µs | GB/s |\n|---|---:|---:|---:|")
+  key = jax.random.PRNGKey(1)
+  for shape in ((1 << 16, 1024), (100, 100)):
+    a = jax.random.normal(key, shape)
+    b = a + 0.01
+    nbytes = a.size * 4
+    kernels = {
+      "sum((a - c*b)^2) [t-soft's statistic]": (
+        lambda c, a, b: c + 1e-9 * jnp.sum(jnp.square(a - c * b)),
+        jnp.zeros(()),
+        2,
+      ),
+      "sum(c*a) [one-array reduction]": (
+        lambda c, a, b: c + 1e-9 * jnp.sum(c * a),
+        jnp.zeros(()),
+        1,
+      ),
+      "-c [elementwise, carried]": (lambda c, a, b: -c, a, 2),
+      "0.5*a + 0.5*c [the soft update]": (lambda c, a, b: 0.5 * a + 0.5 * c, b, 3),
+    }
+    for label, (fn, carry, passes) in kernels.items():
+      steps = 20 if a.size > 1e6 else SCAN_STEPS
+      run = jax.jit(
+        lambda c, a, b, fn=fn, steps=steps: jax.lax.scan(
+          lambda c, _: (fn(c, a, b), None), c, None, length=steps
+        )[0]
+      )
+      sec = timed(run, (carry, a, b), reps, steps)
+      print(
+        f"| {label} | {a.size:,} | {sec * 1e6:.1f} | {passes * nbytes / sec / 1e9:.1f} |",
+        flush=True,
+      )
+
+
 def main() -> None:
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   parser.add_argument("--quick", action="store_true", help="small cases, fewer repetitions")
@@ -202,6 +241,7 @@ def main() -> None:
   run_case("1M", flat_tree(key, 1 << 20), None, reps)
   if not args.quick:
     run_case("64M", flat_tree(key, 64 << 20), None, 3)
+    kernel_rates(3)
 
 
 if __name__ == "__main__":
