@@ -1,0 +1,82 @@
+"""The value and policy networks of the paper (SPEC §2), in Flax linen.
+
+Separate trunks, nothing shared: L blocks of Dense(N) -> LayerNorm (no learnable
+scale or bias) -> Swish. The value head is Dense(1); the policy heads give the
+location mu, the scale sigma = softplus(.) + min_scale and one degrees-of-freedom
+nu_pi = softplus(.) + min_df shared by all action dimensions. Every Dense layer is
+initialised as PyTorch's `nn.Linear`: kernel and bias uniform in +-1/sqrt(fan_in).
+Parameter trees are plain pytrees, so agents can be vmapped.
+"""
+
+from __future__ import annotations
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from experiments.config import NetworkConfig
+from experiments.distributions import StudentTParams
+
+
+def torch_uniform(fan_in: int):
+  """PyTorch's Linear default: uniform in [-1/sqrt(fan_in), 1/sqrt(fan_in)]."""
+  bound = 1.0 / jnp.sqrt(jnp.asarray(fan_in, jnp.float32))
+
+  def init(key, shape, dtype=jnp.float32):
+    return jax.random.uniform(key, shape, dtype, minval=-bound, maxval=bound)
+
+  return init
+
+
+class TorchDense(nn.Module):
+  """Dense with PyTorch's default initialisation of kernel *and* bias."""
+
+  features: int
+
+  @nn.compact
+  def __call__(self, x: jax.Array) -> jax.Array:
+    fan_in = x.shape[-1]
+    kernel = self.param("kernel", torch_uniform(fan_in), (fan_in, self.features))
+    bias = self.param("bias", torch_uniform(fan_in), (self.features,))
+    return x @ kernel + bias
+
+
+class Trunk(nn.Module):
+  """L x [Dense(N) -> LayerNorm(no scale, no bias) -> Swish]."""
+
+  config: NetworkConfig
+
+  @nn.compact
+  def __call__(self, x: jax.Array) -> jax.Array:
+    for i in range(self.config.hidden_layers):
+      x = TorchDense(self.config.hidden_units, name=f"dense_{i}")(x)
+      x = nn.LayerNorm(
+        epsilon=self.config.layer_norm_eps, use_scale=False, use_bias=False, name=f"norm_{i}"
+      )(x)
+      x = nn.swish(x)
+    return x
+
+
+class ValueNetwork(nn.Module):
+  """V(s): the trunk and a Dense(1) head, no activation. Returns shape `batch`."""
+
+  config: NetworkConfig = NetworkConfig()
+
+  @nn.compact
+  def __call__(self, obs: jax.Array) -> jax.Array:
+    return TorchDense(1, name="value")(Trunk(self.config, name="trunk")(obs))[..., 0]
+
+
+class PolicyNetwork(nn.Module):
+  """pi(.|s): the trunk and three heads (mu, sigma, nu_pi)."""
+
+  action_size: int
+  config: NetworkConfig = NetworkConfig()
+
+  @nn.compact
+  def __call__(self, obs: jax.Array) -> StudentTParams:
+    h = Trunk(self.config, name="trunk")(obs)
+    loc = TorchDense(self.action_size, name="loc")(h)
+    scale = nn.softplus(TorchDense(self.action_size, name="scale")(h)) + self.config.min_scale
+    df = nn.softplus(TorchDense(1, name="df")(h))[..., 0] + self.config.min_df
+    return StudentTParams(loc, scale, df)

@@ -1,0 +1,89 @@
+"""The Brax tasks: swing-up, episodes, termination vs truncation, auto-reset, vmap."""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from experiments.envs import BACKENDS, DEFAULT_BACKENDS, TASKS, make_env
+
+
+def test_unknown_task_or_backend_lists_the_valid_ones():
+  with pytest.raises(ValueError, match="swingup, double_pendulum, halfcheetah, ant, cartpole"):
+    make_env("hopper")
+  with pytest.raises(ValueError, match="generalized, positional, spring, mjx"):
+    make_env("swingup", backend="pybullet")
+  with pytest.raises(ValueError, match="episode_length"):
+    make_env("swingup", episode_length=0)
+  assert set(DEFAULT_BACKENDS) == set(TASKS)
+  assert all(b in BACKENDS for b in DEFAULT_BACKENDS.values())
+
+
+@functools.cache
+def swingup(episode_length=5):
+  env = make_env("swingup", backend="generalized", episode_length=episode_length)
+  return env, jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
+
+
+def test_swingup_starts_hanging_down_and_rewards_cos_theta():
+  env, reset, step = swingup()
+  assert env.observation_size == 5 and env.action_size == 1
+  states = reset(jax.random.split(jax.random.PRNGKey(0), 8))
+  x, _, cos, sin, _ = states.obs.T
+  assert bool(jnp.all(cos < -0.99))  # hanging down, small perturbation
+  assert bool(jnp.all(jnp.abs(x) <= 0.1))
+  np.testing.assert_allclose(cos**2 + sin**2, 1.0, rtol=1e-5)
+  states = step(states, jnp.zeros((8, 1)))
+  angle = states.physics.pipeline_state.q[:, 1]
+  np.testing.assert_allclose(states.reward, jnp.cos(angle), rtol=1e-5)
+  assert float(states.terminated.sum()) == 0.0
+
+
+def test_truncation_keeps_the_true_last_observation_and_resets():
+  env, reset, step = swingup(episode_length=5)
+  states = reset(jax.random.split(jax.random.PRNGKey(1), 4))
+  push = jnp.ones((4, 1))
+  for t in range(1, 6):
+    prev = states
+    states = step(states, push)
+    if t < 5:
+      assert bool(jnp.all(states.truncated == 0)) and bool(jnp.all(states.episode_step == t))
+      np.testing.assert_array_equal(states.obs, states.final_obs)
+  del prev
+  assert bool(jnp.all(states.truncated == 1)) and bool(jnp.all(states.terminated == 0))
+  assert bool(jnp.all(states.episode_step == 0))
+  # final_obs is where the pushed cart got to; obs is a fresh hanging start.
+  assert bool(jnp.all(states.final_obs[:, 0] > 0.2))
+  assert bool(jnp.all(jnp.abs(states.obs[:, 0]) <= 0.1)) and bool(jnp.all(states.obs[:, 2] < -0.99))
+  # Each env got its own fresh random start.
+  assert len(np.unique(np.asarray(states.obs[:, 0]))) == 4
+  states = step(states, push)
+  assert bool(jnp.all(states.truncated == 0)) and bool(jnp.all(states.episode_step == 1))
+
+
+def test_termination_is_not_truncation():
+  env = make_env("cartpole", backend="generalized", episode_length=1000)
+  step = jax.jit(env.step)
+  state = env.reset(jax.random.PRNGKey(0))
+  ended = None
+  for t in range(1, 50):
+    state = step(state, jnp.ones(1))  # full push: the pole falls past 0.2 rad
+    if float(state.terminated) == 1.0:
+      ended = t
+      break
+  assert ended is not None and ended < 1000
+  assert float(state.truncated) == 0.0
+  assert abs(float(state.final_obs[1])) > 0.2  # the true last angle, past the limit
+  assert abs(float(state.obs[1])) <= 0.01  # the next episode's start
+  assert int(state.episode_step) == 0
+
+
+def test_same_key_same_rollout():
+  env, reset, step = swingup()
+  a = reset(jax.random.split(jax.random.PRNGKey(3), 2))
+  b = reset(jax.random.split(jax.random.PRNGKey(3), 2))
+  for _ in range(3):
+    a, b = step(a, jnp.full((2, 1), 0.3)), step(b, jnp.full((2, 1), 0.3))
+  np.testing.assert_array_equal(a.obs, b.obs)
