@@ -66,7 +66,7 @@ def tlaprop(
   """
 
   def init_fn(params: optax.Params) -> TLaPropState:
-    zeros = lambda p: jnp.zeros_like(p, dtype=jnp.float32)  # noqa: E731
+    zeros = lambda p: jnp.zeros_like(p, dtype=jnp.float32)
     w0 = jnp.asarray(b1, jnp.float32) / (1.0 - jnp.asarray(b1, jnp.float32))
     return TLaPropState(
       count=jnp.zeros((), jnp.int32),

@@ -42,7 +42,7 @@ def test_swingup_starts_hanging_down_and_rewards_cos_theta():
 
 
 def test_truncation_keeps_the_true_last_observation_and_resets():
-  env, reset, step = swingup(episode_length=5)
+  _env, reset, step = swingup(episode_length=5)
   states = reset(jax.random.split(jax.random.PRNGKey(1), 4))
   push = jnp.ones((4, 1))
   for t in range(1, 6):
@@ -81,7 +81,7 @@ def test_termination_is_not_truncation():
 
 
 def test_same_key_same_rollout():
-  env, reset, step = swingup()
+  _env, reset, step = swingup()
   a = reset(jax.random.split(jax.random.PRNGKey(3), 2))
   b = reset(jax.random.split(jax.random.PRNGKey(3), 2))
   for _ in range(3):

@@ -34,7 +34,10 @@ def test_policy_network_heads():
   assert dist.loc.shape == (64, 3) and dist.scale.shape == (64, 3) and dist.df.shape == (64,)
   assert bool(jnp.all(dist.scale >= 1e-8)) and bool(jnp.all(dist.df >= 2.0))
   again = net.init(jax.random.PRNGKey(0), jnp.zeros((1, 5)))["params"]
-  assert all(bool(jnp.all(a == b)) for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(again)))
+  assert all(
+    bool(jnp.all(a == b))
+    for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(again), strict=True)
+  )
 
 
 def test_trunk_is_layer_normed_swish():

@@ -26,10 +26,7 @@ def numpy_tlaprop(grads_seq, lr, b1=0.9, b2=0.999, eps=1e-8, k_dof=1.0, decay=0.
     v_hat = np.maximum(decay * v_hat, v)
     g_hat = g / (np.sqrt(v_hat / (1 - b2**t)) + eps)
     nu_m = k_dof * size
-    if math.isinf(nu_m):
-      w = 1.0
-    else:
-      w = (size + nu_m) / (nu_m + np.sum((g_hat - m) ** 2))
+    w = 1.0 if math.isinf(nu_m) else (size + nu_m) / (nu_m + np.sum((g_hat - m) ** 2))
     beta_w = big_w / (big_w + w)
     big_w = (2 - 1 / b1) * big_w + w
     m = beta_w * m + (1 - beta_w) * g_hat
@@ -94,7 +91,7 @@ def test_t_momentum_damps_an_outlier_gradient():
   seqs = {"w": grad_sequence(8, (50,))}
   robust, _ = run_optax(tlaprop(1e-2, k_dof=1.0, amsgrad_decay=0.0), seqs)
   plain, _ = run_optax(tlaprop(1e-2, k_dof=math.inf, amsgrad_decay=0.0), seqs)
-  jump = lambda out: float(jnp.linalg.norm(out[5]["w"] - out[4]["w"]))  # noqa: E731
+  jump = lambda out: float(jnp.linalg.norm(out[5]["w"] - out[4]["w"]))
   assert jump(robust) < jump(plain)
 
 
