@@ -1,0 +1,189 @@
+"""Command line: run a study, plot it, report it, or reproduce the paper's whole study.
+
+python -m experiments run --task swingup --methods none,hard,soft,t-soft --seeds 10 --out DIR
+python -m experiments plot DIR
+python -m experiments report DIR
+python -m experiments reproduce --out DIR [--budget-scale 0.1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import tsoft_jax
+
+# The README's default study: sized to finish in about 10 minutes on a 2-core CPU.
+DEFAULT_EPISODES = 10
+DEFAULT_SEEDS = 5
+PAPER_TASKS = ("swingup", "double_pendulum", "halfcheetah", "ant")
+
+
+def _positive_int(text: str) -> int:
+  try:
+    value = int(text)
+  except ValueError:
+    raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+  if value < 1:
+    raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+  return value
+
+
+def _positive_float(text: str) -> float:
+  try:
+    value = float(text)
+  except ValueError:
+    raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
+  if not value > 0:
+    raise argparse.ArgumentTypeError(f"expected a positive number, got {value}")
+  return value
+
+
+def _methods(text: str) -> tuple[str, ...]:
+  names = tuple(m.strip() for m in text.split(",") if m.strip())
+  for name in names:
+    if name not in tsoft_jax.PRESETS:
+      raise argparse.ArgumentTypeError(
+        f"unknown method {name!r}; valid: {', '.join(tsoft_jax.PRESETS)}"
+      )
+  if not names:
+    raise argparse.ArgumentTypeError("give at least one method")
+  return names
+
+
+def _study_args(p: argparse.ArgumentParser) -> None:
+  from experiments.envs import BACKENDS, TASKS
+
+  p.add_argument("--seeds", type=_positive_int, default=DEFAULT_SEEDS, help="trials per method")
+  p.add_argument("--backend", choices=BACKENDS, default=None, help="default: the task's")
+  p.add_argument("--episode-length", type=_positive_int, default=1000)
+  p.add_argument("--hidden-layers", type=_positive_int, default=5, help="L (paper: 5)")
+  p.add_argument("--hidden-units", type=_positive_int, default=100, help="N (paper: 100)")
+  p.add_argument("--chunk-steps", type=_positive_int, default=5000,
+                 help="env steps per compiled chunk (a checkpoint after each)")  # fmt: skip
+  p.add_argument("--test-episodes", type=_positive_int, default=50)
+  p.add_argument("--policy-regularizer", choices=("ppo-rpe", "signed-clip"), default="ppo-rpe")
+  p.add_argument("--quiet", action="store_true", help="no progress bar")
+  del TASKS
+
+
+def build_parser() -> argparse.ArgumentParser:
+  from experiments.envs import TASKS
+
+  parser = argparse.ArgumentParser(
+    prog="python -m experiments",
+    description="The t-soft paper's online actor-critic on Brax: studies, figures, reports.",
+  )
+  sub = parser.add_subparsers(dest="command", required=True)
+
+  run = sub.add_parser("run", help="run (or resume) one study: methods x seeds on one task")
+  run.add_argument("--task", choices=TASKS, default="swingup")
+  run.add_argument("--methods", type=_methods, default=tuple(tsoft_jax.PRESETS),
+                   help="comma-separated: " + ",".join(tsoft_jax.PRESETS))  # fmt: skip
+  run.add_argument("--episodes", type=_positive_int, default=DEFAULT_EPISODES,
+                   help=f"learning episodes per agent (default {DEFAULT_EPISODES}; the paper:"
+                   " 150 / 2000 / 1500 / 1500)")  # fmt: skip
+  run.add_argument("--out", type=Path, default=None, help="output folder (default runs/TASK)")
+  run.add_argument("--config", type=Path, default=None,
+                   help="rerun a config.json's study (other study flags are ignored)")  # fmt: skip
+  _study_args(run)
+
+  plot = sub.add_parser("plot", help="(re)draw a finished study's figures")
+  plot.add_argument("dir", type=Path)
+  report = sub.add_parser("report", help="(re)write a finished study's summary.md")
+  report.add_argument("dir", type=Path)
+
+  rep = sub.add_parser("reproduce", help="the paper's study: 4 tasks x 4 methods, task by task")
+  rep.add_argument("--out", type=Path, default=Path("runs/reproduce"))
+  rep.add_argument("--budget-scale", type=_positive_float, default=1.0,
+                   help="scale the paper's episode budgets (e.g. 0.1)")  # fmt: skip
+  rep.add_argument("--tasks", default=",".join(PAPER_TASKS))
+  _study_args(rep)
+  rep.set_defaults(seeds=10)
+  return parser
+
+
+def _config(args, task: str, methods, episodes: int):
+  from experiments.config import AgentConfig, NetworkConfig, TaskConfig
+  from experiments.train import StudyConfig
+
+  return StudyConfig(
+    task=TaskConfig(task, args.backend, args.episode_length, episodes),
+    methods=tuple(methods),
+    seeds=args.seeds,
+    network=NetworkConfig(hidden_layers=args.hidden_layers, hidden_units=args.hidden_units),
+    agent=AgentConfig(policy_regularizer=args.policy_regularizer),
+    chunk_steps=args.chunk_steps,
+    test_episodes=args.test_episodes,
+  )
+
+
+def _finish(out_dir: Path) -> None:
+  print(f"results: {out_dir}/summary.md, {out_dir}/episodes.csv, {out_dir}/scores.csv")
+  figures = ", ".join(
+    str(out_dir / f) for f in ("learning_curves.png", "scores.png", "tau.png", "divergence.png")
+  )
+  print(f"figures: {figures}")
+
+
+def main(argv: list[str] | None = None) -> int:
+  args = build_parser().parse_args(argv)
+  from experiments import results, study
+
+  if args.command in ("plot", "report"):
+    if not (args.dir / "scores.csv").exists():
+      print(f"error: {args.dir} holds no finished study (no scores.csv)", file=sys.stderr)
+      return 2
+    if args.command == "plot":
+      for path in results.write_figures(args.dir):
+        print(path)
+    else:
+      print(results.write_report(args.dir))
+    return 0
+
+  try:
+    if args.command == "run":
+      if args.config is not None:
+        config = study.config_from_dict(json.loads(args.config.read_text())["study"])
+        out_dir = args.out or args.config.parent
+      else:
+        config = _config(args, args.task, args.methods, args.episodes)
+        out_dir = args.out or Path("runs") / args.task
+      outcome = study.run_study(config, out_dir, progress=not args.quiet)
+      _finish(Path(outcome["out_dir"]))
+      return 0
+
+    from experiments.config import TASK_EPISODES
+
+    tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
+    for task in tasks:
+      if task not in TASK_EPISODES:
+        print(f"error: unknown task {task!r}; valid: {', '.join(TASK_EPISODES)}", file=sys.stderr)
+        return 2
+    lines = ["# Reproduction of the paper's study", ""]
+    for task in tasks:
+      episodes = max(1, round(TASK_EPISODES[task] * args.budget_scale))
+      print(
+        f"== {task}: {len(tsoft_jax.PRESETS)} methods x {args.seeds} seeds x {episodes} episodes"
+      )
+      config = _config(args, task, tuple(tsoft_jax.PRESETS), episodes)
+      outcome = study.run_study(config, args.out / task, progress=not args.quiet)
+      _finish(Path(outcome["out_dir"]))
+      lines += [(args.out / task / "summary.md").read_text(), ""]
+    (args.out / "summary.md").write_text("\n".join(lines))
+    print(f"combined summary: {args.out / 'summary.md'}")
+    return 0
+  except study.StudyMismatchError as error:
+    print(f"error: {error}", file=sys.stderr)
+    return 2
+  except ValueError as error:
+    print(f"error: {error}", file=sys.stderr)
+    return 2
+  except KeyboardInterrupt:
+    return 130
+
+
+if __name__ == "__main__":
+  sys.exit(main())

@@ -1,0 +1,204 @@
+"""A study's results: tidy CSVs, a Markdown summary and the paper's figures.
+
+Files in the output folder:
+  episodes.csv  task, method, seed, episode, return, length, tau_i statistics of the value
+                and policy targets, divergence, trace decay (one row per learning episode)
+  scores.csv    task, method, seed, test_median, the test returns (';'-separated)
+  summary.md    per method: mean test score with its 95% CI, and the normalised score
+  figures       learning_curves.png, scores.png, tau.png, divergence.png
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from experiments.train import LOG_FIELDS, StudyConfig
+
+EPISODE_COLUMNS = ("task", "method", "seed", "episode", *LOG_FIELDS)
+
+
+def write_results(
+  out_dir: Path,
+  config: StudyConfig,
+  log: np.ndarray,
+  episodes: np.ndarray,
+  test_returns: np.ndarray,
+) -> None:
+  """Writes episodes.csv and scores.csv from the final carry, then summary and figures."""
+  task = config.task.task
+  with open(out_dir / "episodes.csv", "w", newline="") as f:
+    writer = csv.writer(f)
+    writer.writerow(EPISODE_COLUMNS)
+    for i, (method, seed) in enumerate(config.grid):
+      for e in range(min(int(episodes[i]), log.shape[1])):
+        writer.writerow([task, method, seed, e, *(f"{v:.6g}" for v in log[i, e])])
+  with open(out_dir / "scores.csv", "w", newline="") as f:
+    writer = csv.writer(f)
+    writer.writerow(["task", "method", "seed", "test_median", "test_returns"])
+    for i, (method, seed) in enumerate(config.grid):
+      returns = test_returns[i]
+      writer.writerow(
+        [task, method, seed, f"{np.median(returns):.6g}", ";".join(f"{r:.6g}" for r in returns)]
+      )
+  write_report(out_dir)
+  write_figures(out_dir)
+
+
+def read_csv(path: Path) -> list[dict]:
+  with open(path, newline="") as f:
+    return list(csv.DictReader(f))
+
+
+def mean_ci(values) -> tuple[float, float]:
+  """Mean and the half-width of its 95% CI (Student-t over the values)."""
+  from scipy import stats
+
+  values = np.asarray(values, float)
+  n = len(values)
+  if n < 2:
+    return float(values.mean()), float("nan")
+  half = stats.t.ppf(0.975, n - 1) * values.std(ddof=1) / math.sqrt(n)
+  return float(values.mean()), float(half)
+
+
+def scores_by_method(out_dir: Path) -> tuple[str, dict[str, np.ndarray], dict[str, np.ndarray]]:
+  """Test scores per method, raw and normalised per task by the min and max over agents."""
+  rows = read_csv(out_dir / "scores.csv")
+  task = rows[0]["task"]
+  raw = defaultdict(list)
+  for row in rows:
+    raw[row["method"]].append(float(row["test_median"]))
+  every = np.concatenate([np.asarray(v) for v in raw.values()])
+  low, high = every.min(), every.max()
+  span = high - low if high > low else 1.0
+  raw = {m: np.asarray(v) for m, v in raw.items()}
+  normalised = {m: (v - low) / span for m, v in raw.items()}
+  return task, raw, normalised
+
+
+def write_report(out_dir: Path) -> Path:
+  """summary.md: per method, the mean test score with its 95% CI and the normalised score."""
+  out_dir = Path(out_dir)
+  task, raw, normalised = scores_by_method(out_dir)
+  lines = [
+    f"# {task}: test scores",
+    "",
+    "Score of an agent: the median return of its deterministic policy over the test",
+    "episodes. Mean over seeds with the 95% CI (Student-t); normalised per task by the min",
+    "and max score over all agents.",
+    "",
+    "| method | seeds | mean score | 95% CI | normalised | 95% CI |",
+    "|---|---:|---:|---:|---:|---:|",
+  ]
+  for method in raw:
+    mean, half = mean_ci(raw[method])
+    n_mean, n_half = mean_ci(normalised[method])
+    lines.append(
+      f"| {method} | {len(raw[method])} | {mean:.2f} | ±{half:.2f} | {n_mean:.3f} | ±{n_half:.3f} |"
+    )
+  episodes = read_csv(out_dir / "episodes.csv")
+  if episodes:
+    lines += ["", "Learning: mean return over the last 10% of each agent's episodes.", ""]
+    lines += ["| method | mean final return | 95% CI |", "|---|---:|---:|"]
+    per = _curves(episodes, "return")
+    for method, curves in per.items():
+      finals = [np.mean(c[-max(1, len(c) // 10) :]) for c in curves]
+      mean, half = mean_ci(finals)
+      lines.append(f"| {method} | {mean:.2f} | ±{half:.2f} |")
+  path = out_dir / "summary.md"
+  path.write_text("\n".join(lines) + "\n")
+  return path
+
+
+def _curves(rows: list[dict], column: str) -> dict[str, list[np.ndarray]]:
+  per = defaultdict(lambda: defaultdict(list))
+  for row in rows:
+    per[row["method"]][int(row["seed"])].append((int(row["episode"]), float(row[column])))
+  out = {}
+  for method, seeds in per.items():
+    out[method] = [np.asarray([v for _, v in sorted(points)]) for points in seeds.values()]
+  return out
+
+
+def _band(ax, curves: list[np.ndarray], label: str) -> None:
+  length = min(len(c) for c in curves)
+  if length == 0:
+    return
+  stack = np.stack([c[:length] for c in curves])
+  mean = stack.mean(0)
+  x = np.arange(length)
+  ax.plot(x, mean, label=label)
+  if len(curves) > 1:
+    from scipy import stats
+
+    half = stats.t.ppf(0.975, len(curves) - 1) * stack.std(0, ddof=1) / math.sqrt(len(curves))
+    ax.fill_between(x, mean - half, mean + half, alpha=0.25)
+
+
+def write_figures(out_dir: Path) -> list[Path]:
+  """The paper's figures as PNGs: learning curves, normalised scores, tau_i, divergence."""
+  import matplotlib
+
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt
+
+  out_dir = Path(out_dir)
+  rows = read_csv(out_dir / "episodes.csv")
+  task, _, normalised = scores_by_method(out_dir)
+  paths = []
+
+  fig, ax = plt.subplots(figsize=(6, 4))
+  for method, curves in _curves(rows, "return").items():
+    _band(ax, curves, method)
+  ax.set(xlabel="episode", ylabel="return", title=f"{task}: learning curves (mean, 95% CI)")
+  ax.legend()
+  paths.append(_save(fig, out_dir / "learning_curves.png"))
+
+  fig, ax = plt.subplots(figsize=(5, 4))
+  methods = list(normalised)
+  means, halves = zip(*(mean_ci(normalised[m]) for m in methods), strict=True)
+  ax.bar(methods, means, yerr=np.nan_to_num(halves), capsize=6, color="tab:blue", alpha=0.8)
+  for i, m in enumerate(methods):
+    ax.scatter(np.full(len(normalised[m]), i), normalised[m], color="k", s=10, zorder=3)
+  ax.set(
+    ylabel="normalised test score", title=f"{task}: test scores (mean, 95% CI)", ylim=(0, 1.05)
+  )
+  paths.append(_save(fig, out_dir / "scores.png"))
+
+  fig, axes = plt.subplots(2, 3, figsize=(13, 7), sharex=True)
+  for r, network in enumerate(("value", "policy")):
+    for c, stat in enumerate(("mean", "max", "min")):
+      ax = axes[r, c]
+      for method, curves in _curves(rows, f"{network}_rate_{stat}").items():
+        _band(ax, curves, method)
+      ax.set(title=f"{stat} of tau_i, {network} target", xlabel="episode")
+  axes[0, 0].legend()
+  fig.suptitle(f"{task}: update rates tau_i over learning (episode means)")
+  paths.append(_save(fig, out_dir / "tau.png"))
+
+  fig, ax = plt.subplots(figsize=(6, 4))
+  for method, curves in _curves(rows, "divergence").items():
+    _band(ax, curves, method)
+  ax.set(
+    xlabel="episode",
+    ylabel="mean|theta - phi| + mean|eta - zeta|",
+    title=f"{task}: divergence of the targets",
+    yscale="symlog",
+  )
+  ax.legend()
+  paths.append(_save(fig, out_dir / "divergence.png"))
+  return paths
+
+
+def _save(fig, path: Path) -> Path:
+  fig.tight_layout()
+  fig.savefig(path, dpi=110)
+  import matplotlib.pyplot as plt
+
+  plt.close(fig)
+  return path

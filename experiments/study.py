@@ -1,0 +1,244 @@
+"""Running a study for real: chunks driven from the host, progress, checkpoints, resume.
+
+`run_study(config, out_dir)` runs the compiled chunks of `experiments.train` until every
+agent has finished its budget, printing a progress line after each chunk and writing
+a checkpoint of the whole carry (atomically) after each chunk. Started again with the
+same output folder it resumes from the latest checkpoint, and ends with results
+identical to an uninterrupted run. Ctrl-C leaves the last checkpoint usable. Then it
+runs the test protocol (each agent's deterministic policy, `test_episodes` episodes,
+score = median return) and writes the results (`experiments.results`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+from flax import serialization
+
+from experiments.train import AgentCarry, StudyConfig, make_train
+
+CHECKPOINT = "checkpoint.msgpack"
+CONFIG = "config.json"
+
+
+class StudyMismatchError(ValueError):
+  """The output folder holds a different study's checkpoint."""
+
+
+def config_to_dict(config: StudyConfig) -> dict:
+  return json.loads(json.dumps(dataclasses.asdict(config), default=str))
+
+
+def config_from_dict(data: dict) -> StudyConfig:
+  from experiments.config import AgentConfig, NetworkConfig, OptimizerConfig, TaskConfig
+
+  return StudyConfig(
+    task=TaskConfig(**data["task"]),
+    methods=tuple(data["methods"]),
+    seeds=int(data["seeds"]),
+    network=NetworkConfig(**data["network"]),
+    agent=AgentConfig(**data["agent"]),
+    optimizer=OptimizerConfig(**data["optimizer"]),
+    chunk_steps=int(data["chunk_steps"]),
+    test_episodes=int(data["test_episodes"]),
+  )
+
+
+def package_versions() -> dict:
+  from importlib import metadata
+
+  versions = {}
+  for name in ("tsoft_jax", "jax", "jaxlib", "optax", "chex", "flax", "brax", "mujoco", "numpy"):
+    try:
+      versions[name] = metadata.version(name)
+    except metadata.PackageNotFoundError:
+      versions[name] = None
+  return versions
+
+
+def resolved(config: StudyConfig) -> StudyConfig:
+  """The config with the task's default backend filled in (what actually runs)."""
+  from experiments.envs import DEFAULT_BACKENDS
+
+  if config.task.backend is not None:
+    return config
+  task = config.task.replace(backend=DEFAULT_BACKENDS.get(config.task.task))
+  return dataclasses.replace(config, task=task)
+
+
+def prepare_out_dir(config: StudyConfig, out_dir: Path) -> bool:
+  """Checks `out_dir` against `config` and writes config.json. Returns: resume?
+
+  Raises StudyMismatchError, touching nothing, if the folder holds another study.
+  """
+  out_dir.mkdir(parents=True, exist_ok=True)
+  wanted = config_to_dict(config)
+  config_path = out_dir / CONFIG
+  has_checkpoint = (out_dir / CHECKPOINT).exists()
+  if config_path.exists():
+    existing = json.loads(config_path.read_text()).get("study")
+    if existing != wanted and (has_checkpoint or (out_dir / "scores.csv").exists()):
+      raise StudyMismatchError(
+        f"{out_dir} holds a different study (its {CONFIG} differs from this one); "
+        "use another --out folder or delete that one"
+      )
+  elif has_checkpoint:
+    raise StudyMismatchError(f"{out_dir} has a checkpoint but no {CONFIG}; refusing to reuse it")
+  payload = {
+    "study": wanted,
+    "agents": [{"method": m, "seed": s} for m, s in config.grid],
+    "versions": package_versions(),
+    "rerun": "python -m experiments run --config " + str(config_path),
+  }
+  _atomic_write(config_path, json.dumps(payload, indent=2).encode())
+  return has_checkpoint
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+  tmp = path.with_suffix(path.suffix + ".tmp")
+  with open(tmp, "wb") as f:
+    f.write(data)
+    f.flush()
+    os.fsync(f.fileno())
+  os.replace(tmp, path)
+
+
+def save_checkpoint(out_dir: Path, carry: AgentCarry, chunks: int) -> None:
+  state = {"carry": serialization.to_state_dict(jax.device_get(carry)), "chunks": chunks}
+  _atomic_write(out_dir / CHECKPOINT, serialization.msgpack_serialize(state))
+
+
+def load_checkpoint(out_dir: Path, template: AgentCarry) -> tuple[AgentCarry, int]:
+  state = serialization.msgpack_restore((out_dir / CHECKPOINT).read_bytes())
+  carry = serialization.from_state_dict(jax.device_get(template), state["carry"])
+  return jax.tree.map(np.asarray, carry), int(state["chunks"])
+
+
+def _format_seconds(seconds: float) -> str:
+  seconds = max(0, int(seconds))
+  return f"{seconds // 3600:d}:{seconds // 60 % 60:02d}:{seconds % 60:02d}"
+
+
+class Progress:
+  """A one-line progress bar: episodes done / total, agent-steps/s, elapsed, remaining."""
+
+  def __init__(self, total_episodes: int, stream=sys.stderr, enabled: bool = True):
+    self.total = total_episodes
+    self.stream = stream
+    self.enabled = enabled
+    self.start = time.perf_counter()
+    self.tty = hasattr(stream, "isatty") and stream.isatty()
+
+  def update(self, episodes: int, steps: int, start_episodes: int, start_steps: int) -> None:
+    if not self.enabled:
+      return
+    elapsed = time.perf_counter() - self.start
+    rate = (steps - start_steps) / elapsed if elapsed > 0 else 0.0
+    done_now = episodes - start_episodes
+    remaining = elapsed / done_now * (self.total - episodes) if done_now > 0 else float("nan")
+    width = 30
+    filled = int(width * episodes / max(1, self.total))
+    bar = "#" * filled + "-" * (width - filled)
+    eta = _format_seconds(remaining) if np.isfinite(remaining) else "?"
+    line = (
+      f"[{bar}] {episodes}/{self.total} episodes | {rate:,.0f} agent-steps/s |"
+      f" elapsed {_format_seconds(elapsed)} | remaining {eta}"
+    )
+    self.stream.write(("\r" + line) if self.tty else (line + "\n"))
+    self.stream.flush()
+
+  def close(self) -> None:
+    if self.enabled and self.tty:
+      self.stream.write("\n")
+
+
+@functools.lru_cache(maxsize=4)
+def compiled_study(config: StudyConfig):
+  """The trainer and its compiled init / chunk / evaluate (cached: one compile per config)."""
+  trainer = make_train(config)
+  seeds, methods = config.agent_inputs()
+  init = jax.jit(trainer.init).lower(seeds, methods).compile()
+  carry = jax.eval_shape(trainer.init, seeds, methods)
+  run_chunk = jax.jit(trainer.run_chunk, donate_argnums=0).lower(carry, methods).compile()
+  evaluate = jax.jit(trainer.evaluate).lower(carry, seeds).compile()
+  return trainer, init, run_chunk, evaluate
+
+
+def run_study(
+  config: StudyConfig,
+  out_dir: str | os.PathLike,
+  *,
+  progress: bool = True,
+  max_chunks: int | None = None,
+) -> dict[str, Any]:
+  """Runs (or resumes) a study into `out_dir` and writes its results.
+
+  Args:
+    config: the study.
+    out_dir: the output folder; a checkpoint of the same study there is resumed.
+    progress: print a progress line to stderr after each chunk.
+    max_chunks: stop after this many chunks in this call (for tests of resume);
+      the study is then left resumable and no results are written.
+
+  Returns:
+    A dict with "finished" (bool), "out_dir", and when finished "scores" (A, tests).
+  """
+  from experiments import results
+
+  config = resolved(config)
+  out_dir = Path(out_dir)
+  resume = prepare_out_dir(config, out_dir)
+  start = time.perf_counter()
+  trainer, init, run_chunk, evaluate = compiled_study(config)
+  if progress:
+    print(f"compiled the study in {time.perf_counter() - start:.1f} s", file=sys.stderr)
+  seeds, methods = config.agent_inputs()
+  carry = init(seeds, methods)
+  chunks = 0
+  if resume:
+    carry, chunks = load_checkpoint(out_dir, carry)
+  budget = config.task.episode_budget
+  total = len(config.grid) * budget
+  max_total_chunks = -(-trainer.max_steps // config.chunk_steps)
+
+  def counts(c):
+    episodes = np.minimum(np.asarray(c.episodes), budget)
+    return int(episodes.sum()), int(np.asarray(c.steps).sum()), bool(np.all(episodes >= budget))
+
+  episodes, steps, done = counts(carry)
+  bar = Progress(total, enabled=progress)
+  start_episodes, start_steps = episodes, steps
+  calls = 0
+  try:
+    while not done and chunks < max_total_chunks:
+      if max_chunks is not None and calls >= max_chunks:
+        break
+      carry = run_chunk(carry, methods)
+      chunks += 1
+      calls += 1
+      save_checkpoint(out_dir, carry, chunks)
+      episodes, steps, done = counts(carry)
+      bar.update(episodes, steps, start_episodes, start_steps)
+  except KeyboardInterrupt:
+    bar.close()
+    print(
+      f"\ninterrupted: the checkpoint after chunk {chunks} is in {out_dir}; run the same"
+      " command again to resume",
+      file=sys.stderr,
+    )
+    raise
+  bar.close()
+  if not done:
+    return {"finished": False, "out_dir": str(out_dir)}
+  scores = np.asarray(evaluate(carry, seeds))
+  results.write_results(out_dir, config, np.asarray(carry.log), np.asarray(carry.episodes), scores)
+  return {"finished": True, "out_dir": str(out_dir), "scores": scores}

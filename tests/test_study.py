@@ -1,0 +1,126 @@
+"""Running studies for real: resume, Ctrl-C, the CLI end to end, bad input."""
+
+import json
+
+import numpy as np
+import pytest
+
+from experiments import __main__ as cli
+from experiments import study
+
+TINY = [
+    "--task", "swingup", "--backend", "generalized", "--methods", "none,t-soft", "--seeds", "2",
+    "--episodes", "2", "--episode-length", "10", "--hidden-layers", "1", "--hidden-units", "8",
+    "--chunk-steps", "7", "--test-episodes", "2", "--quiet",
+]  # fmt: skip
+
+
+def tiny_config():
+  args = cli.build_parser().parse_args(["run", *TINY])
+  return cli._config(args, args.task, args.methods, args.episodes)
+
+
+def read(path):
+  return path.read_bytes()
+
+
+def test_cli_runs_a_tiny_study_end_to_end(tmp_path, capsys):
+  out = tmp_path / "study"
+  assert cli.main(["run", *TINY, "--out", str(out)]) == 0
+  printed = capsys.readouterr().out
+  assert f"{out}/summary.md" in printed and "learning_curves.png" in printed
+  for name in ("config.json", "episodes.csv", "scores.csv", "summary.md", "checkpoint.msgpack"):
+    assert (out / name).exists(), name
+  for name in ("learning_curves.png", "scores.png", "tau.png", "divergence.png"):
+    data = (out / name).read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 5000, name
+  config = json.loads((out / "config.json").read_text())
+  assert config["study"]["methods"] == ["none", "t-soft"]
+  assert config["versions"]["jax"] and len(config["agents"]) == 4
+  episodes = (out / "episodes.csv").read_text().splitlines()
+  assert episodes[0].startswith("task,method,seed,episode,return,length,value_rate_mean")
+  assert len(episodes) == 1 + 4 * 2
+  scores = (out / "scores.csv").read_text().splitlines()
+  assert len(scores) == 1 + 4 and len(scores[1].split(",")[-1].split(";")) == 2
+  summary = (out / "summary.md").read_text()
+  assert "| none |" in summary and "| t-soft |" in summary
+  # plot and report redraw from the CSVs; rerunning a finished study changes nothing.
+  before = read(out / "scores.csv")
+  assert cli.main(["plot", str(out)]) == 0 and cli.main(["report", str(out)]) == 0
+  assert cli.main(["run", *TINY, "--out", str(out)]) == 0
+  assert read(out / "scores.csv") == before
+  # The config.json reruns the same study.
+  again = tmp_path / "again"
+  assert (
+    cli.main(["run", "--config", str(out / "config.json"), "--out", str(again), "--quiet"]) == 0
+  )
+  assert read(again / "episodes.csv") == read(out / "episodes.csv")
+
+
+def test_resume_equals_uninterrupted(tmp_path):
+  config = tiny_config()
+  whole = study.run_study(config, tmp_path / "whole", progress=False)
+  assert whole["finished"]
+  part = study.run_study(config, tmp_path / "resumed", max_chunks=1, progress=False)
+  assert not part["finished"] and (tmp_path / "resumed" / "checkpoint.msgpack").exists()
+  assert not (tmp_path / "resumed" / "scores.csv").exists()
+  done = study.run_study(config, tmp_path / "resumed", progress=False)
+  assert done["finished"]
+  for name in ("episodes.csv", "scores.csv"):
+    assert read(tmp_path / "resumed" / name) == read(tmp_path / "whole" / name), name
+  np.testing.assert_array_equal(done["scores"], whole["scores"])
+
+
+def test_ctrl_c_leaves_a_usable_checkpoint(tmp_path, monkeypatch):
+  config = tiny_config()
+  whole = study.run_study(config, tmp_path / "whole", progress=False)
+  real_save = study.save_checkpoint
+  calls = []
+
+  def interrupting_save(*args, **kwargs):
+    real_save(*args, **kwargs)
+    calls.append(1)
+    if len(calls) == 2:
+      raise KeyboardInterrupt
+
+  monkeypatch.setattr(study, "save_checkpoint", interrupting_save)
+  with pytest.raises(KeyboardInterrupt):
+    study.run_study(config, tmp_path / "killed", progress=False)
+  monkeypatch.setattr(study, "save_checkpoint", real_save)
+  done = study.run_study(config, tmp_path / "killed", progress=False)
+  assert done["finished"]
+  np.testing.assert_array_equal(done["scores"], whole["scores"])
+  assert read(tmp_path / "killed" / "episodes.csv") == read(tmp_path / "whole" / "episodes.csv")
+
+
+def test_a_different_study_in_the_folder_is_refused_untouched(tmp_path, capsys):
+  out = tmp_path / "study"
+  study.run_study(tiny_config(), out, max_chunks=1, progress=False)
+  before = {p.name: read(p) for p in out.iterdir()}
+  other = [a if a != "none,t-soft" else "soft,t-soft" for a in TINY]
+  assert cli.main(["run", *other, "--out", str(out)]) == 2
+  assert "different study" in capsys.readouterr().err
+  assert {p.name: read(p) for p in out.iterdir()} == before
+
+
+@pytest.mark.parametrize(
+  "argv, message",
+  [
+    (["run", "--methods", "none,polyak"], "none, hard, soft, t-soft"),
+    (["run", "--task", "hopper"], "invalid choice"),
+    (["run", "--backend", "bullet"], "invalid choice"),
+    (["run", "--seeds", "0"], "positive integer"),
+    (["run", "--episodes", "-3"], "positive integer"),
+    (["reproduce", "--budget-scale", "0"], "positive number"),
+  ],
+)
+def test_bad_arguments_exit_with_a_clear_error(argv, message, capsys):
+  with pytest.raises(SystemExit) as exit_info:
+    cli.main(argv)
+  assert exit_info.value.code == 2
+  assert message in capsys.readouterr().err
+
+
+def test_plot_and_report_need_a_finished_study(tmp_path, capsys):
+  assert cli.main(["plot", str(tmp_path)]) == 2
+  assert "no finished study" in capsys.readouterr().err
