@@ -82,33 +82,41 @@ def tlaprop(
     t = count.astype(jnp.float32)
     bias2 = 1.0 - jnp.power(b2, t)
     bias1 = 1.0 - jnp.power(b1, t)
-
-    def leaf(g, m, v, v_max, w_sum):
-      g = g.astype(jnp.float32)
-      v = b2 * v + (1.0 - b2) * jnp.square(g)
-      v_max = jnp.maximum(amsgrad_decay * v_max, v)
-      g_hat = g / (jnp.sqrt(v_max / bias2) + eps)
-      size = g.size
-      # w = (D + nu_m) / (nu_m + s) with nu_m = k_dof D, written finite at k_dof = inf.
-      inv_nu = 1.0 / (k_dof * size)
-      w = (size * inv_nu + 1.0) / (1.0 + jnp.sum(jnp.square(g_hat - m)) * inv_nu)
-      beta_w = w_sum / (w_sum + w)
-      m = beta_w * m + (1.0 - beta_w) * g_hat
-      w_sum = (2.0 - 1.0 / b1) * w_sum + w
-      return -learning_rate * m / bias1, m, v, v_max, w_sum
-
-    out = jax.tree.map(
-      leaf,
-      updates,
-      state.momentum,
-      state.second_moment,
-      state.second_moment_max,
-      state.weight_sum,
+    grads, treedef = jax.tree.flatten(updates)
+    if not grads:
+      return updates, state._replace(count=count)
+    momentum, v, v_max, w_sum = (
+      treedef.flatten_up_to(x)
+      for x in (state.momentum, state.second_moment, state.second_moment_max, state.weight_sum)
     )
-    treedef = jax.tree.structure(updates)
-    fields = [jax.tree.unflatten(treedef, f) for f in zip(*treedef.flatten_up_to(out), strict=True)]
-    new_updates, momentum, v, v_max, w_sum = fields
-    new_updates = jax.tree.map(lambda u, g: u.astype(g.dtype), new_updates, updates)
-    return new_updates, TLaPropState(count, momentum, v, v_max, w_sum)
+    grads32 = [g.astype(jnp.float32) for g in grads]
+    v = [b2 * vi + (1.0 - b2) * jnp.square(g) for g, vi in zip(grads32, v, strict=True)]
+    v_max = [jnp.maximum(amsgrad_decay * vm, vi) for vm, vi in zip(v_max, v, strict=True)]
+    g_hat = [g / (jnp.sqrt(vm / bias2) + eps) for g, vm in zip(grads32, v_max, strict=True)]
+    # The per-leaf scalars (w, beta_w, W) on stacked vectors: one small kernel for all
+    # leaves instead of a handful per leaf.
+    sums = jnp.stack([jnp.sum(jnp.square(gh - m)) for gh, m in zip(g_hat, momentum, strict=True)])
+    sizes = jnp.array([g.size for g in grads], jnp.float32)
+    # w = (D + nu_m) / (nu_m + s) with nu_m = k_dof D, written finite at k_dof = inf.
+    inv_nu = 1.0 / (k_dof * sizes)
+    w = (sizes * inv_nu + 1.0) / (1.0 + sums * inv_nu)
+    w_old = jnp.stack(w_sum)
+    beta_w = w_old / (w_old + w)
+    w_new = (2.0 - 1.0 / b1) * w_old + w
+    momentum = [
+      beta_w[i] * m + (1.0 - beta_w[i]) * gh
+      for i, (m, gh) in enumerate(zip(momentum, g_hat, strict=True))
+    ]
+    new_updates = [
+      (-learning_rate * m / bias1).astype(g.dtype) for m, g in zip(momentum, grads, strict=True)
+    ]
+    unflatten = lambda leaves: jax.tree.unflatten(treedef, leaves)
+    return unflatten(new_updates), TLaPropState(
+      count,
+      unflatten(momentum),
+      unflatten(v),
+      unflatten(v_max),
+      unflatten([w_new[i] for i in range(len(grads))]),
+    )
 
   return optax.GradientTransformation(init_fn, update_fn)

@@ -125,13 +125,26 @@ def _curves(rows: list[dict], column: str) -> dict[str, list[np.ndarray]]:
   return out
 
 
-def _band(ax, curves: list[np.ndarray], label: str) -> None:
+def smoothing_window(rows: list[dict]) -> int:
+  """A moving-average window for the learning curves: 1/20 of the episodes, at least 1."""
+  episodes = max((int(r["episode"]) for r in rows), default=0) + 1
+  return max(1, episodes // 20)
+
+
+def _smooth(curve: np.ndarray, window: int) -> np.ndarray:
+  if window <= 1 or len(curve) < window:
+    return curve
+  return np.convolve(curve, np.ones(window) / window, mode="valid")
+
+
+def _band(ax, curves: list[np.ndarray], label: str, window: int = 1) -> None:
+  curves = [_smooth(c, window) for c in curves]
   length = min(len(c) for c in curves)
   if length == 0:
     return
   stack = np.stack([c[:length] for c in curves])
   mean = stack.mean(0)
-  x = np.arange(length)
+  x = np.arange(length) + (window - 1)  # the episode that ends each window
   ax.plot(x, mean, label=label)
   if len(curves) > 1:
     from scipy import stats
@@ -152,10 +165,14 @@ def write_figures(out_dir: Path) -> list[Path]:
   task, _, normalised = scores_by_method(out_dir)
   paths = []
 
+  window = smoothing_window(rows)
+  smoothed = f", moving average of {window}" if window > 1 else ""
   fig, ax = plt.subplots(figsize=(6, 4))
   for method, curves in _curves(rows, "return").items():
-    _band(ax, curves, method)
-  ax.set(xlabel="episode", ylabel="return", title=f"{task}: learning curves (mean, 95% CI)")
+    _band(ax, curves, method, window)
+  ax.set(
+    xlabel="episode", ylabel="return", title=f"{task}: learning curves (mean, 95% CI{smoothed})"
+  )
   ax.legend()
   paths.append(_save(fig, out_dir / "learning_curves.png"))
 

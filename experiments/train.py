@@ -5,7 +5,7 @@
   carry = trainer.init(seeds, methods)        # seeds: int32 (A,), methods: stacked (A,)
   carry = trainer.run_chunk(carry, methods)   # `chunk_steps` env steps for all agents
   carry = trainer.train(seeds, methods)       # init + the whole budget in one jit
-  returns = trainer.evaluate(carry)           # (A, test_episodes) test returns
+  returns = trainer.evaluate(carry, seeds)    # (A, test_episodes) test returns
 
 The four methods of the paper differ only in traced (n, tau, nu), so they share one
 program. Each agent learns for the task's episode budget; an agent that has finished

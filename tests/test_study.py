@@ -124,3 +124,21 @@ def test_bad_arguments_exit_with_a_clear_error(argv, message, capsys):
 def test_plot_and_report_need_a_finished_study(tmp_path, capsys):
   assert cli.main(["plot", str(tmp_path)]) == 2
   assert "no finished study" in capsys.readouterr().err
+
+
+def test_reproduce_runs_task_by_task_into_one_folder(tmp_path):
+  argv = [
+      "reproduce", "--out", str(tmp_path), "--tasks", "swingup", "--budget-scale", str(2 / 150),
+      "--seeds", "1", "--backend", "generalized", "--episode-length", "10", "--hidden-layers", "1",
+      "--hidden-units", "8", "--chunk-steps", "7", "--test-episodes", "2", "--quiet",
+  ]  # fmt: skip
+  assert cli.main(argv) == 0
+  scores = (tmp_path / "swingup" / "scores.csv").read_text().splitlines()
+  assert [row.split(",")[1] for row in scores[1:]] == ["none", "hard", "soft", "t-soft"]
+  config = json.loads((tmp_path / "swingup" / "config.json").read_text())
+  assert config["study"]["task"]["episodes"] == 2
+  assert "swingup: test scores" in (tmp_path / "summary.md").read_text()
+  # Resumable: a second call finds every task finished and changes nothing.
+  before = read(tmp_path / "swingup" / "episodes.csv")
+  assert cli.main(argv) == 0
+  assert read(tmp_path / "swingup" / "episodes.csv") == before
