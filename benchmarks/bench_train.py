@@ -61,6 +61,92 @@ def physics_rate(env, n_envs: int, steps: int) -> float:
   return n_envs * steps / float(np.median(times))
 
 
+def breakdown(trainer, n_agents: int, steps: int = 50) -> list[tuple[str, float]]:
+  """ms per step of the agent step's parts, each alone in a scan over `n_agents` agents."""
+  import optax
+
+  import tsoft_jax
+  from experiments import agent as agent_lib
+  from experiments import distributions
+  from experiments import traces as traces_lib
+
+  config = trainer.config
+  networks = trainer.networks
+  optimizer = agent_lib.make_optimizer(config.optimizer)
+  obs_size, act_size = trainer.env.observation_size, trainer.env.action_size
+  keys = jax.random.split(jax.random.PRNGKey(0), n_agents)
+  states = jax.vmap(lambda k: agent_lib.init_agent(k, networks, optimizer, obs_size, 0.5))(keys)
+  tr = agent_lib.Transition(
+    obs=jnp.full((n_agents, obs_size), 0.1),
+    action=jnp.full((n_agents, act_size), 0.2),
+    reward=jnp.ones(n_agents),
+    next_obs=jnp.full((n_agents, obs_size), 0.2),
+    terminated=jnp.zeros(n_agents),
+    episode_end=jnp.zeros(n_agents),
+  )
+  method = tsoft_jax.preset("t-soft")
+
+  def full(s):
+    return jax.vmap(
+      lambda a, t: agent_lib.agent_step(networks, optimizer, config.agent, method, a, t)[0]
+    )(s, tr)
+
+  def grads(s):
+    def one(a, t):
+      value_fn = lambda p: networks.value.apply({"params": p}, t.obs)
+      gv = jax.grad(value_fn)(a.params["value"])
+      gp = jax.grad(
+        lambda p: distributions.log_prob(networks.policy.apply({"params": p}, t.obs), t.action)
+      )(a.params["policy"])
+      params = jax.tree.map(lambda p, g: p + 1e-6 * g, a.params, {"value": gv, "policy": gp})
+      return a.replace(params=params)
+
+    return jax.vmap(one)(s, tr)
+
+  def optimizer_step(s):
+    def one(a):
+      updates, opt_state = optimizer.update(a.params, a.opt_state, a.params)
+      return a.replace(params=optax.apply_updates(a.params, updates), opt_state=opt_state)
+
+    return jax.vmap(one)(s)
+
+  def target_update(s):
+    def one(a):
+      target, tsoft = tsoft_jax.tsoft_incremental_update(a.params, a.target, a.tsoft, 0.5, 1.0)
+      return a.replace(target=target, tsoft=tsoft)
+
+    return jax.vmap(one)(s)
+
+  def trace_update(s):
+    def one(a):
+      new, _ = traces_lib.update_traces(
+        a.traces, a.params, jnp.float32(0.01), gamma=0.99, lambda1=0.5, lambda2=0.95, kappa=10.0
+      )
+      return a.replace(traces=new)
+
+    return jax.vmap(one)(s)
+
+  rows = []
+  for name, fn in (
+    ("whole agent step (no physics)", full),
+    ("forward + backward of both networks", grads),
+    ("TLaProp step + apply", optimizer_step),
+    ("t-soft update of both targets", target_update),
+    ("eligibility traces", trace_update),
+  ):
+    run = jax.jit(
+      lambda c, fn=fn: jax.lax.scan(lambda c, _: (fn(c), None), c, None, length=steps)[0]
+    )
+    jax.block_until_ready(run(states))
+    times = []
+    for _ in range(3):
+      start = time.perf_counter()
+      jax.block_until_ready(run(states))
+      times.append(time.perf_counter() - start)
+    rows.append((name, float(np.median(times)) / steps * 1e3))
+  return rows
+
+
 def main() -> None:
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   parser.add_argument("--task", default="ant")
@@ -118,6 +204,15 @@ def main() -> None:
   print(f"| memory-floor agent-steps/s | {floor_rate:,.0f} |")
   print(f"| training / memory floor | {train_rate / floor_rate:.1%} |")
   print(f"| compile (chunk) | {compile_s:.1f} s |")
+  step_ms = 1e3 * n_agents / train_rate
+  physics_ms = 1e3 * n_agents / physics
+  print(f"\nwhere one step of all {n_agents} agents goes (each part alone, same batch):")
+  print("| part | ms per step |\n|---|---:|")
+  print(f"| the whole training step (measured above) | {step_ms:.1f} |")
+  print(f"| physics only (measured above) | {physics_ms:.1f} |")
+  for name, ms in breakdown(trainer, n_agents):
+    print(f"| {name} | {ms:.1f} |")
+  print(f"| memory floor (measured above) | {1e3 * n_agents / floor_rate:.1f} |")
 
 
 if __name__ == "__main__":

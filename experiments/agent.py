@@ -154,6 +154,7 @@ def agent_step(
   method: tsoft_jax.TargetUpdateConfig,
   state: AgentState,
   transition: Transition,
+  learning: jax.Array | None = None,
 ) -> tuple[AgentState, StepInfo]:
   """One online update on one transition (SPEC §4, steps 1-10).
 
@@ -164,6 +165,9 @@ def agent_step(
     method: the target update (n, tau, nu); may be traced.
     state: the agent before the step.
     transition: s_t, a_t (sampled from the target policy), r_t, s_{t+1} and flags.
+    learning: optional boolean scalar; where false, the networks and their targets are
+      left unchanged (an agent that finished its budget). The select sits right after
+      each update, where XLA can fuse it into the update's own kernel.
 
   Returns:
     The agent after the step (traces reset if the episode ended) and diagnostics.
@@ -204,8 +208,9 @@ def agent_step(
   # 6. Adaptive decay from the divergence to the targets ("past" networks).
   divergence = traces.trace_divergence(distributions.kl(dist, target_dist), value, target_value_now)
 
-  # 7. Two time-scale traces.
-  trace_state, decay = traces.update_traces(
+  # 7. Two time-scale traces; 10. (in the same pass) if the episode ends here, the state
+  # carried to the next step, which starts a new episode, has e = r = 0 and S = 0.
+  trace_state, replacing, decay = traces.update_traces(
     state.traces,
     grads,
     jax.lax.stop_gradient(divergence),
@@ -213,21 +218,25 @@ def agent_step(
     lambda1=agent.lambda1,
     lambda2=agent.lambda2,
     kappa=agent.kappa,
+    reset=transition.episode_end > 0,
   )
 
   # 8. delta * r (the replacing trace) to the optimizer.
-  step_grads = jax.tree.map(lambda r: td * r, trace_state.replacing)
+  step_grads = jax.tree.map(lambda r: td * r, replacing)
   updates, opt_state = optimizer.update(step_grads, state.opt_state, state.params)
   params = optax.apply_updates(state.params, updates)
+  if learning is not None:
+    params = jax.tree.map(lambda new, old: jnp.where(learning, new, old), params, state.params)
 
   # 9. Both targets follow through tsoft_jax with the method's (n, tau, nu).
   n_updates = state.updates + 1
   target, tsoft = tsoft_jax.tsoft_periodic_update(
     params, state.target, state.tsoft, n_updates, method.period, method.tau, method.nu
   )
-
-  # 10. The next step starts a new episode: clear the traces and S.
-  trace_state = traces.reset_traces(trace_state, transition.episode_end > 0)
+  if learning is not None:
+    target = jax.tree.map(lambda new, old: jnp.where(learning, new, old), target, state.target)
+    tsoft = jax.tree.map(lambda new, old: jnp.where(learning, new, old), tsoft, state.tsoft)
+    n_updates = jnp.where(learning, n_updates, state.updates)
 
   new_state = AgentState(
     params=params,

@@ -33,14 +33,15 @@ from flax import struct
 
 BACKENDS = ("generalized", "positional", "spring", "mjx")
 
-# Provisional until benchmarks/bench_envs.py has run on every task (its table and the
-# choice go to benchmarks/RESULTS.md).
+# Chosen by measuring physics throughput and stability on the 2-core CPU
+# (benchmarks/bench_envs.py; table and reasoning in benchmarks/RESULTS.md): the fastest
+# backend at 40 envs whose rollouts stay bounded and show no spurious terminations.
 DEFAULT_BACKENDS: dict[str, str] = {
-  "swingup": "generalized",
-  "double_pendulum": "generalized",
+  "swingup": "mjx",
+  "double_pendulum": "mjx",
   "halfcheetah": "spring",
   "ant": "spring",
-  "cartpole": "generalized",
+  "cartpole": "mjx",
 }
 
 

@@ -146,6 +146,10 @@ def make_train(config: StudyConfig) -> Trainer:
     )
 
   def step_one(carry: AgentCarry, method: tsoft_jax.TargetUpdateConfig) -> AgentCarry:
+    # A finished agent is frozen: its networks, targets, counters, log and environment stop
+    # changing. Its optimiser and trace buffers, never read again, are not masked: a select
+    # over them would cost a pass over the whole state on every step.
+    active = carry.episodes < budget
     key, key_act = jax.random.split(carry.key)
     action = agent_lib.act(networks, carry.agent, carry.env.obs, key_act)
     env_state = env.step(carry.env, distributions.to_env_action(action, low, high))
@@ -159,7 +163,7 @@ def make_train(config: StudyConfig) -> Trainer:
       episode_end=end,
     )
     agent_state, info = agent_lib.agent_step(
-      networks, optimizer, config.agent, method, carry.agent, transition
+      networks, optimizer, config.agent, method, carry.agent, transition, learning=active
     )
     row = jnp.stack(
       [
@@ -179,20 +183,23 @@ def make_train(config: StudyConfig) -> Trainer:
     length = current[1]
     # Episode means of the per-step diagnostics; the return and length stay sums.
     finished = current.at[2:].set(current[2:] / length)
+    write = (end > 0) & active
     index = jnp.minimum(carry.episodes, budget - 1)
-    log = jnp.where(end > 0, carry.log.at[index].set(finished), carry.log)
-    new = AgentCarry(
+    # Touch one row of the log, not all of it, on every step.
+    log = carry.log.at[index].set(jnp.where(write, finished, carry.log[index]))
+
+    def keep(new, old):
+      return jax.tree.map(lambda a, b: jnp.where(active, a, b), new, old)
+
+    return AgentCarry(
       agent=agent_state,
-      env=env_state,
-      key=key,
-      episodes=carry.episodes + (end > 0).astype(jnp.int32),
-      steps=carry.steps + 1,
-      current=jnp.where(end > 0, jnp.zeros_like(current), current),
+      env=keep(env_state, carry.env),
+      key=keep(key, carry.key),
+      episodes=carry.episodes + write.astype(jnp.int32),
+      steps=carry.steps + active.astype(jnp.int32),
+      current=keep(jnp.where(end > 0, jnp.zeros_like(current), current), carry.current),
       log=log,
     )
-    # A finished agent is frozen: it neither learns nor counts.
-    active = carry.episodes < budget
-    return jax.tree.map(lambda a, b: jnp.where(active, a, b), new, carry)
 
   init = jax.vmap(init_one)
   step_all = jax.vmap(step_one)
