@@ -27,18 +27,23 @@ from experiments.study import resolved
 from experiments.train import StudyConfig, make_train
 
 
+def median_seconds(fn, *args, reps: int = 3) -> float:
+  """Median wall time of `fn(*args)` over `reps` calls, after one warm-up (compile) call."""
+  jax.block_until_ready(fn(*args))
+  times = []
+  for _ in range(reps):
+    start = time.perf_counter()
+    jax.block_until_ready(fn(*args))
+    times.append(time.perf_counter() - start)
+  return float(np.median(times))
+
+
 def copy_bandwidth(n_floats: int) -> float:
   """Bytes/s of an elementwise negate of a carried float32 array (read + write)."""
   x = jnp.ones((n_floats,), jnp.float32)
   steps = 20
   run = jax.jit(lambda x: jax.lax.scan(lambda c, _: (-c, None), x, None, length=steps)[0])
-  jax.block_until_ready(run(x))
-  times = []
-  for _ in range(5):
-    start = time.perf_counter()
-    jax.block_until_ready(run(x))
-    times.append(time.perf_counter() - start)
-  return 2 * 4 * n_floats * steps / float(np.median(times))
+  return 2 * 4 * n_floats * steps / median_seconds(run, x, reps=5)
 
 
 def physics_rate(env, n_envs: int, steps: int) -> float:
@@ -137,13 +142,7 @@ def breakdown(trainer, n_agents: int, steps: int = 50) -> list[tuple[str, float]
     run = jax.jit(
       lambda c, fn=fn: jax.lax.scan(lambda c, _: (fn(c), None), c, None, length=steps)[0]
     )
-    jax.block_until_ready(run(states))
-    times = []
-    for _ in range(3):
-      start = time.perf_counter()
-      jax.block_until_ready(run(states))
-      times.append(time.perf_counter() - start)
-    rows.append((name, float(np.median(times)) / steps * 1e3))
+    rows.append((name, median_seconds(run, states) / steps * 1e3))
   return rows
 
 

@@ -16,8 +16,8 @@ from pathlib import Path
 import tsoft_jax
 
 # The README's default study: sized to finish in about 10 minutes on a 2-core CPU.
-DEFAULT_EPISODES = 10
-DEFAULT_SEEDS = 5
+DEFAULT_EPISODES = 20
+DEFAULT_SEEDS = 10
 PAPER_TASKS = ("swingup", "double_pendulum", "halfcheetah", "ant")
 
 

@@ -137,6 +137,10 @@ def _smooth(curve: np.ndarray, window: int) -> np.ndarray:
   return np.convolve(curve, np.ones(window) / window, mode="valid")
 
 
+# One colour per method in every figure.
+METHOD_COLORS = {"none": "tab:blue", "hard": "tab:orange", "soft": "tab:green", "t-soft": "tab:red"}
+
+
 def _band(ax, curves: list[np.ndarray], label: str, window: int = 1) -> None:
   curves = [_smooth(c, window) for c in curves]
   length = min(len(c) for c in curves)
@@ -145,12 +149,13 @@ def _band(ax, curves: list[np.ndarray], label: str, window: int = 1) -> None:
   stack = np.stack([c[:length] for c in curves])
   mean = stack.mean(0)
   x = np.arange(length) + (window - 1)  # the episode that ends each window
-  ax.plot(x, mean, label=label)
+  color = METHOD_COLORS.get(label)
+  ax.plot(x, mean, label=label, color=color)
   if len(curves) > 1:
     from scipy import stats
 
     half = stats.t.ppf(0.975, len(curves) - 1) * stack.std(0, ddof=1) / math.sqrt(len(curves))
-    ax.fill_between(x, mean - half, mean + half, alpha=0.25)
+    ax.fill_between(x, mean - half, mean + half, alpha=0.25, color=color)
 
 
 def write_figures(out_dir: Path) -> list[Path]:
@@ -182,31 +187,36 @@ def write_figures(out_dir: Path) -> list[Path]:
   ax.bar(methods, means, yerr=np.nan_to_num(halves), capsize=6, color="tab:blue", alpha=0.8)
   for i, m in enumerate(methods):
     ax.scatter(np.full(len(normalised[m]), i), normalised[m], color="k", s=10, zorder=3)
-  ax.set(
-    ylabel="normalised test score", title=f"{task}: test scores (mean, 95% CI)", ylim=(0, 1.05)
-  )
+  ax.set(ylabel="normalised test score", title=f"{task}: test scores (mean, 95% CI)")
+  ax.set_ylim(bottom=min(0.0, ax.get_ylim()[0]))
   paths.append(_save(fig, out_dir / "scores.png"))
 
+  # Methods with tau = 1 (none, hard) copy: their tau_i is 1 throughout and would squash
+  # the scale on which t-soft's tau_i moves around tau; they are named in the title instead.
+  copying = sorted({r["method"] for r in rows if float(r["value_rate_max"]) == 1.0})
   fig, axes = plt.subplots(2, 3, figsize=(13, 7), sharex=True)
   for r, network in enumerate(("value", "policy")):
     for c, stat in enumerate(("mean", "max", "min")):
       ax = axes[r, c]
       for method, curves in _curves(rows, f"{network}_rate_{stat}").items():
-        _band(ax, curves, method)
+        if method not in copying:
+          _band(ax, curves, method)
       ax.set(title=f"{stat} of tau_i, {network} target", xlabel="episode")
-  axes[0, 0].legend()
-  fig.suptitle(f"{task}: update rates tau_i over learning (episode means)")
+  if axes[0, 0].get_legend_handles_labels()[0]:
+    axes[0, 0].legend()
+  note = f" ({', '.join(copying)}: tau_i = 1, not drawn)" if copying else ""
+  fig.suptitle(f"{task}: update rates tau_i over learning (episode means){note}")
   paths.append(_save(fig, out_dir / "tau.png"))
 
   fig, ax = plt.subplots(figsize=(6, 4))
   for method, curves in _curves(rows, "divergence").items():
-    _band(ax, curves, method)
+    _band(ax, curves, method, window)
   ax.set(
     xlabel="episode",
     ylabel="mean|theta - phi| + mean|eta - zeta|",
-    title=f"{task}: divergence of the targets",
-    yscale="symlog",
+    title=f"{task}: divergence of the targets (episode means{smoothed})",
   )
+  ax.ticklabel_format(axis="y", style="sci", scilimits=(-2, 3))
   ax.legend()
   paths.append(_save(fig, out_dir / "divergence.png"))
   return paths

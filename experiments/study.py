@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from flax import serialization
 
@@ -113,14 +114,36 @@ def _atomic_write(path: Path, data: bytes) -> None:
 
 
 def save_checkpoint(out_dir: Path, carry: AgentCarry, chunks: int) -> None:
-  state = {"carry": serialization.to_state_dict(jax.device_get(carry)), "chunks": chunks}
+  """Writes the carry's leaves (any pytree: Brax and MJX states included) atomically."""
+  leaves = jax.tree.leaves(jax.device_get(carry))
+  state = {
+    "leaves": {str(i): np.asarray(leaf) for i, leaf in enumerate(leaves)},
+    "paths": _leaf_paths(carry),
+    "chunks": chunks,
+  }
   _atomic_write(out_dir / CHECKPOINT, serialization.msgpack_serialize(state))
 
 
+def _leaf_paths(tree) -> str:
+  """The leaves' key paths: a structure fingerprint that is the same in every process
+  (a treedef's repr can hold object addresses)."""
+  flat, _ = jax.tree_util.tree_flatten_with_path(tree)
+  return ";".join(jax.tree_util.keystr(path) for path, _ in flat)
+
+
 def load_checkpoint(out_dir: Path, template: AgentCarry) -> tuple[AgentCarry, int]:
+  """Restores a carry shaped like `template`; a checkpoint of another shape is refused."""
   state = serialization.msgpack_restore((out_dir / CHECKPOINT).read_bytes())
-  carry = serialization.from_state_dict(jax.device_get(template), state["carry"])
-  return jax.tree.map(np.asarray, carry), int(state["chunks"])
+  leaves, treedef = jax.tree.flatten(template)
+  stored = [state["leaves"][str(i)] for i in range(len(state["leaves"]))]
+  shapes_match = len(stored) == len(leaves) and all(
+    np.shape(a) == np.shape(b) and np.asarray(a).dtype == np.dtype(b.dtype)
+    for a, b in zip(stored, leaves, strict=False)
+  )
+  if state.get("paths") != _leaf_paths(template) or not shapes_match:
+    raise StudyMismatchError(f"the checkpoint in {out_dir} does not fit this study")
+  carry = jax.tree.unflatten(treedef, [jnp.asarray(leaf) for leaf in stored])
+  return carry, int(state["chunks"])
 
 
 def _format_seconds(seconds: float) -> str:

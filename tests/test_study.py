@@ -142,3 +142,27 @@ def test_reproduce_runs_task_by_task_into_one_folder(tmp_path):
   before = read(tmp_path / "swingup" / "episodes.csv")
   assert cli.main(argv) == 0
   assert read(tmp_path / "swingup" / "episodes.csv") == before
+
+
+def test_checkpoints_of_mjx_states_round_trip(tmp_path):
+  # MJX states are pytrees whose treedef repr holds object addresses; the checkpoint must
+  # not depend on them, or a study could never be resumed from another process.
+  import jax
+
+  from experiments.train import make_train
+
+  args = cli.build_parser().parse_args(["run", *TINY])
+  args.backend = "mjx"
+  config = cli._config(args, args.task, args.methods, args.episodes)
+  trainer = make_train(config)
+  seeds, methods = config.agent_inputs()
+  carry = trainer.init(seeds, methods)
+  study.save_checkpoint(tmp_path, carry, 3)
+  fresh_template = jax.eval_shape(make_train(config).init, seeds, methods)
+  restored, chunks = study.load_checkpoint(tmp_path, fresh_template)
+  assert chunks == 3
+  for a, b in zip(jax.tree.leaves(restored), jax.tree.leaves(carry), strict=True):
+    np.testing.assert_array_equal(a, b)
+  other = jax.eval_shape(trainer.init, seeds[:2], jax.tree.map(lambda x: x[:2], methods))
+  with pytest.raises(study.StudyMismatchError):
+    study.load_checkpoint(tmp_path, other)
