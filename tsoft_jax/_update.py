@@ -95,7 +95,7 @@ def _rates(
   inv_nu: jax.Array,
   eps: float,
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
-  """tau_i, the new sigma^2_i and the new W_i from Delta^2_i (eqs. 9-12).
+  """tau_i, the new sigma^2_i and the new W_i from Delta^2_i (eqs. 8, 10-12).
 
   w_i = (nu + 1) / (nu + x) is written as (1 + 1/nu) / (1 + x/nu), which is
   finite at nu = inf and gives w_i = 1 exactly there.
@@ -123,8 +123,8 @@ def tsoft_incremental_update(
 
   For every leaf i (a weight or a bias of a layer)::
 
-    Delta^2_i = mean((theta_i - phi_i)^2)                       (eq. 8)
-    w_i       = (nu + 1) / (nu + Delta^2_i / (sigma^2_i + eps)) (eq. 9)
+    Delta^2_i = mean((theta_i - phi_i)^2)                       (eq. 9)
+    w_i       = (nu + 1) / (nu + Delta^2_i / (sigma^2_i + eps)) (eq. 8)
     tau_i     = w_i / (W_i + w_i)                               (eq. 11)
     phi_i    <- (1 - tau_i) phi_i + tau_i theta_i               (eq. 11)
     sigma^2_i <- (1 - tau w_i nu/(nu+1)) sigma^2_i
