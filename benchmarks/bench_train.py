@@ -21,21 +21,11 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+from bench_update import timed
 
 from experiments.config import TaskConfig
 from experiments.study import resolved
 from experiments.train import StudyConfig, make_train
-
-
-def median_seconds(fn, *args, reps: int = 3) -> float:
-  """Median wall time of `fn(*args)` over `reps` calls, after one warm-up (compile) call."""
-  jax.block_until_ready(fn(*args))
-  times = []
-  for _ in range(reps):
-    start = time.perf_counter()
-    jax.block_until_ready(fn(*args))
-    times.append(time.perf_counter() - start)
-  return float(np.median(times))
 
 
 def copy_bandwidth(n_floats: int) -> float:
@@ -43,7 +33,7 @@ def copy_bandwidth(n_floats: int) -> float:
   x = jnp.ones((n_floats,), jnp.float32)
   steps = 20
   run = jax.jit(lambda x: jax.lax.scan(lambda c, _: (-c, None), x, None, length=steps)[0])
-  return 2 * 4 * n_floats * steps / median_seconds(run, x, reps=5)
+  return 2 * 4 * n_floats / timed(run, (x,), 5, steps)
 
 
 def physics_rate(env, n_envs: int, steps: int) -> float:
@@ -124,7 +114,7 @@ def breakdown(trainer, n_agents: int, steps: int = 50) -> list[tuple[str, float]
 
   def trace_update(s):
     def one(a):
-      new, _ = traces_lib.update_traces(
+      new, _, _ = traces_lib.update_traces(
         a.traces, a.params, jnp.float32(0.01), gamma=0.99, lambda1=0.5, lambda2=0.95, kappa=10.0
       )
       return a.replace(traces=new)
@@ -142,8 +132,39 @@ def breakdown(trainer, n_agents: int, steps: int = 50) -> list[tuple[str, float]
     run = jax.jit(
       lambda c, fn=fn: jax.lax.scan(lambda c, _: (fn(c), None), c, None, length=steps)[0]
     )
-    rows.append((name, median_seconds(run, states) / steps * 1e3))
+    rows.append((name, timed(run, (states,), 3, steps) * 1e3))
   return rows
+
+
+def print_profile(run_chunk, carry, methods, steps: int, top: int = 12) -> None:
+  """Traces one chunk and prints each op kind's share of the traced op time.
+
+  The tracer slows every op down, so read the shares, not the absolute times.
+  """
+  import collections
+  import gzip
+  import json
+  import re
+  import tempfile
+  from pathlib import Path
+
+  with tempfile.TemporaryDirectory() as trace_dir:
+    jax.profiler.start_trace(trace_dir)
+    jax.block_until_ready(run_chunk(carry, methods))
+    jax.profiler.stop_trace()
+    trace_file = sorted(Path(trace_dir).rglob("*.trace.json.gz"))[-1]
+    with gzip.open(trace_file) as f:
+      events = json.load(f)["traceEvents"]
+  totals = collections.defaultdict(float)
+  for event in events:
+    name = event.get("name", "")
+    if event.get("ph") == "X" and not name.startswith(("Thunk", "$", "Pjit", "Common", "while")):
+      totals[re.sub(r"\.\d+$", "", name)] += event["dur"]
+  whole = sum(totals.values())
+  print(f"\njax.profiler, one chunk of {steps} steps: op kinds by share of traced op time")
+  print("| op kind | share |\n|---|---:|")
+  for name, dur in sorted(totals.items(), key=lambda kv: -kv[1])[:top]:
+    print(f"| {name} | {dur / whole:.1%} |")
 
 
 def main() -> None:
@@ -152,6 +173,10 @@ def main() -> None:
   parser.add_argument("--backend", default=None)
   parser.add_argument("--seeds", type=int, default=10)
   parser.add_argument("--steps", type=int, default=200, help="env steps per timed chunk")
+  parser.add_argument(
+    "--profile", action="store_true",
+    help="also trace one chunk with jax.profiler and print the ops that take the most time",
+  )  # fmt: skip
   args = parser.parse_args()
 
   config = resolved(
@@ -212,6 +237,8 @@ def main() -> None:
   for name, ms in breakdown(trainer, n_agents):
     print(f"| {name} | {ms:.1f} |")
   print(f"| memory floor (measured above) | {1e3 * n_agents / floor_rate:.1f} |")
+  if args.profile:
+    print_profile(run_chunk, carry, methods, args.steps)
 
 
 if __name__ == "__main__":

@@ -54,7 +54,7 @@ def _methods(text: str) -> tuple[str, ...]:
 
 
 def _study_args(p: argparse.ArgumentParser) -> None:
-  from experiments.envs import BACKENDS, TASKS
+  from experiments.envs import BACKENDS
 
   p.add_argument("--seeds", type=_positive_int, default=DEFAULT_SEEDS, help="trials per method")
   p.add_argument("--backend", choices=BACKENDS, default=None, help="default: the task's")
@@ -66,7 +66,6 @@ def _study_args(p: argparse.ArgumentParser) -> None:
   p.add_argument("--test-episodes", type=_positive_int, default=50)
   p.add_argument("--policy-regularizer", choices=("ppo-rpe", "signed-clip"), default="ppo-rpe")
   p.add_argument("--quiet", action="store_true", help="no progress bar")
-  del TASKS
 
 
 def build_parser() -> argparse.ArgumentParser:

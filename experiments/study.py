@@ -25,6 +25,9 @@ import jax.numpy as jnp
 import numpy as np
 from flax import serialization
 
+from experiments import results
+from experiments.config import AgentConfig, NetworkConfig, OptimizerConfig, TaskConfig
+from experiments.envs import DEFAULT_BACKENDS
 from experiments.train import AgentCarry, StudyConfig, make_train
 
 CHECKPOINT = "checkpoint.msgpack"
@@ -40,8 +43,6 @@ def config_to_dict(config: StudyConfig) -> dict:
 
 
 def config_from_dict(data: dict) -> StudyConfig:
-  from experiments.config import AgentConfig, NetworkConfig, OptimizerConfig, TaskConfig
-
   return StudyConfig(
     task=TaskConfig(**data["task"]),
     methods=tuple(data["methods"]),
@@ -68,8 +69,6 @@ def package_versions() -> dict:
 
 def resolved(config: StudyConfig) -> StudyConfig:
   """The config with the task's default backend filled in (what actually runs)."""
-  from experiments.envs import DEFAULT_BACKENDS
-
   if config.task.backend is not None:
     return config
   task = config.task.replace(backend=DEFAULT_BACKENDS.get(config.task.task))
@@ -215,8 +214,6 @@ def run_study(
   Returns:
     A dict with "finished" (bool), "out_dir", and when finished "scores" (A, tests).
   """
-  from experiments import results
-
   config = resolved(config)
   out_dir = Path(out_dir)
   resume = prepare_out_dir(config, out_dir)

@@ -62,8 +62,8 @@ def update_traces(
   lambda1: chex.Numeric,
   lambda2: chex.Numeric,
   kappa: chex.Numeric,
-  reset: chex.Array | None = None,
-) -> tuple[TraceState, chex.Array] | tuple[TraceState, chex.ArrayTree, chex.Array]:
+  reset: chex.Array | bool = False,
+) -> tuple[TraceState, chex.ArrayTree, chex.Array]:
   """Decays both traces adaptively, accumulates `grads` into e and applies the replacement.
 
   Args:
@@ -74,16 +74,15 @@ def update_traces(
     lambda1: the accumulating trace's decay lambda_1.
     lambda2: the replacing trace's decay lambda_2.
     kappa: the adaptive decay's gain.
-    reset: optional boolean scalar: the episode ends with this step, so the returned
-      state is cleared for the next one (as `reset_traces`), in the same pass.
+    reset: the episode ends with this step: the returned state is cleared for the next one
+      (as `reset_traces`) in the same pass over the traces. Traceable.
 
   Returns:
-    Without `reset`: the new `TraceState` and d_t. With `reset`: the state for the next
-    step, this step's replacing trace r (before the reset, to be used as the gradient)
-    and d_t.
+    The state for the next step, this step's replacing trace r (before any reset: the one
+    to use as the gradient) and d_t.
   """
   decay, divergence_sum = adaptive_decay(state.divergence_sum, divergence, kappa)
-  clear = False if reset is None else jnp.asarray(reset, bool)
+  clear = jnp.asarray(reset, bool)
 
   def leaf(e, r, g):
     e = gamma * lambda1 * decay * e + g
@@ -96,8 +95,6 @@ def update_traces(
   e, r_next, r = (
     jax.tree.unflatten(treedef, f) for f in zip(*treedef.flatten_up_to(out), strict=True)
   )
-  if reset is None:
-    return TraceState(e, r, divergence_sum), decay
   next_state = TraceState(e, r_next, jnp.where(clear, 0.0, divergence_sum))
   return next_state, r, decay
 

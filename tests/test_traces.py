@@ -14,7 +14,7 @@ def test_hand_computed_steps():
   state = T.init_traces({"w": jnp.zeros(2)})
   # Step 1: D = 0.01, S = 0.01, d = exp(-0.1); e = g; r = 0 then replaced by e (e - r same sign).
   g1 = {"w": jnp.array([1.0, -2.0])}
-  state, d1 = T.update_traces(state, g1, jnp.float32(0.01), **HP)
+  state, _, d1 = T.update_traces(state, g1, jnp.float32(0.01), **HP)
   np.testing.assert_allclose(d1, math.exp(-0.1), rtol=1e-6)
   np.testing.assert_allclose(state.divergence_sum, 0.01 * math.exp(-0.1), rtol=1e-6)
   np.testing.assert_allclose(state.accumulating["w"], [1.0, -2.0])
@@ -23,7 +23,7 @@ def test_hand_computed_steps():
   g2 = {"w": jnp.array([0.1, 3.0])}
   s1 = 0.01 * math.exp(-0.1)
   d2_ref = math.exp(-10 * s1)
-  state, d2 = T.update_traces(state, g2, jnp.float32(0.0), **HP)
+  state, _, d2 = T.update_traces(state, g2, jnp.float32(0.0), **HP)
   np.testing.assert_allclose(d2, d2_ref, rtol=1e-6)
   e_ref = 0.99 * 0.5 * d2_ref * np.array([1.0, -2.0]) + np.array([0.1, 3.0])
   r_dec = 0.99 * 0.95 * d2_ref * np.array([1.0, -2.0])
@@ -40,7 +40,7 @@ def test_replacement_rule_on_crafted_vectors():
   r0 = jnp.array([1.0, 1.0, -1.0, -1.0, 2.0, 0.5])
   g = jnp.array([2.0, 0.5, -2.0, -0.5, -1.0, 0.0])
   state = T.TraceState({"w": jnp.zeros(6)}, {"w": r0}, jnp.float32(0.0))
-  state, _ = T.update_traces(state, {"w": g}, jnp.float32(0.0), **hp)
+  state, _, _ = T.update_traces(state, {"w": g}, jnp.float32(0.0), **hp)
   # Replaced where e reaches past r in e's own direction (and where e = 0).
   np.testing.assert_allclose(state.replacing["w"], [2.0, 1.0, -2.0, -1.0, -1.0, 0.0])
 
