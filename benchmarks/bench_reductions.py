@@ -176,10 +176,24 @@ def main() -> None:
     print(f"| {name} | {sec * 1e6:.1f} |", flush=True)
   tsoft_us = timed(jax.jit(tsoft), (online, target, state), 7, SCAN_STEPS) * 1e6
   print(f"| tsoft_incremental_update | {tsoft_us:.1f} |")
+  packed_online = tsoft_jax.pack(online)
+  packed_target = packed_online.layout.pack(target)
+  packed_state = tsoft_jax.init_tsoft_state(packed_target, TAU)
+  packed_soft_us = timed(jax.jit(soft), (packed_online, packed_target), 7, SCAN_STEPS) * 1e6
+  print(f"| soft update on the packed buffer | {packed_soft_us:.1f} |")
+  packed_us = timed(jax.jit(tsoft), (packed_online, packed_target, packed_state), 7, SCAN_STEPS)
+  print(f"| tsoft_incremental_update, packed | {packed_us * 1e6:.1f} |")
   print(
     f"\nfusions in the compiled scan: soft {fusions(soft, online, target)},"
-    f" tsoft_incremental_update {fusions(tsoft, online, target, state)}"
+    f" tsoft_incremental_update {fusions(tsoft, online, target, state)},"
+    f" packed soft {fusions(soft, packed_online, packed_target)},"
+    f" packed tsoft_incremental_update"
+    f" {fusions(tsoft, packed_online, packed_target, packed_state)}"
   )
+  print("\nthe compiled packed scan body's kernels (name: output shape):")
+  text = jax.jit(tsoft).lower(packed_online, packed_target, packed_state).compile().as_text()
+  for match in re.finditer(r"%(\S+) = (\S+) fusion\(", text):
+    print(f"  {match.group(1)}: {match.group(2)}")
 
 
 if __name__ == "__main__":

@@ -131,28 +131,39 @@ def timed_donated(fn, online, carry, reps: int) -> float:
   return float(np.median(times))
 
 
+def packed_soft_update(online, target):
+  return optax.incremental_update(online, target, TAU)
+
+
 def run_case(name: str, online, agents: int | None, reps: int) -> list[dict]:
   target = jax.tree.map(lambda x: x + 0.01, online)
   state = tsoft_jax.init_tsoft_state(target, TAU)
+  wrap = (lambda f: jax.vmap(f)) if agents is not None else (lambda f: f)
+  # The packed form: one (rows, 128) buffer per tree (per agent when batched).
+  pack = wrap(lambda tree: tsoft_jax.pack(tree))
+  online_packed, target_packed = pack(online), pack(target)
+  layout = target_packed.layout
+  packed_state = wrap(lambda t: tsoft_jax.init_tsoft_state(t, TAU))(target_packed)
   if agents is not None:
     state = jax.tree.map(lambda x: jnp.broadcast_to(x, (agents,)), state)
-  wrap = (lambda f: jax.vmap(f)) if agents is not None else (lambda f: f)
   nbytes = tree_bytes(online)
   rows = []
   for mode in ("per-call", "in-scan"):
     results = {}
-    for label, fn, n_carry, carry in (
-      ("copy", copy_update, 1, (target,)),
-      ("soft", soft_update, 1, (target,)),
-      ("t-soft", tsoft_update, 2, (target, state)),
+    for label, fn, n_carry, args in (
+      ("copy", copy_update, 1, (online, target)),
+      ("soft", soft_update, 1, (online, target)),
+      ("t-soft", tsoft_update, 2, (online, target, state)),
+      ("soft packed", packed_soft_update, 1, (online_packed, target_packed)),
+      ("t-soft packed", tsoft_update, 2, (online_packed, target_packed, packed_state)),
     ):
-      carry = jax.tree.map(jnp.copy, carry)  # fresh buffers: donation consumes them
+      carry = jax.tree.map(jnp.copy, args[1:])  # fresh buffers: donation consumes them
       if mode == "per-call":
         compiled = jax.jit(wrap(fn), donate_argnums=tuple(range(1, 1 + n_carry)))
-        results[label] = timed_donated(compiled, online, carry, reps * 5)
+        results[label] = timed_donated(compiled, args[0], carry, reps * 5)
       else:
         compiled = jax.jit(wrap(in_scan(fn, n_carry)))
-        results[label] = timed(compiled, (online, *carry), reps, SCAN_STEPS)
+        results[label] = timed(compiled, (args[0], *carry), reps, SCAN_STEPS)
     copy_bw = 2 * nbytes / results["copy"]
     rows.append(
       {
@@ -163,9 +174,14 @@ def run_case(name: str, online, agents: int | None, reps: int) -> list[dict]:
         "soft_us": results["soft"] * 1e6,
         "tsoft_us": results["t-soft"] * 1e6,
         "ratio": results["t-soft"] / results["soft"],
+        "psoft_us": results["soft packed"] * 1e6,
+        "ptsoft_us": results["t-soft packed"] * 1e6,
+        "pratio": results["t-soft packed"] / results["soft packed"],
+        "pratio_tree": results["t-soft packed"] / results["soft"],
         "soft_gbs": 3 * nbytes / results["soft"] / 1e9,
-        "tsoft_gbs": 5 * nbytes / results["t-soft"] / 1e9,
+        "ptsoft_gbs": 5 * nbytes / results["t-soft packed"] / 1e9,
         "copy_gbs": copy_bw / 1e9,
+        "padding": layout.rows * layout.width / max(1, sum(layout.sizes)) - 1,
       }
     )
     print(format_row(rows[-1]), flush=True)
@@ -173,16 +189,18 @@ def run_case(name: str, online, agents: int | None, reps: int) -> list[dict]:
 
 
 HEADER = (
-  "| case | mode | params | leaves | soft µs | t-soft µs | ratio | soft GB/s | t-soft GB/s"
-  " | copy GB/s |\n|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"
+  "| case | mode | params | leaves | soft µs | t-soft µs | ratio | packed soft µs"
+  " | packed t-soft µs | packed ratio | packed t-soft / soft | soft GB/s | packed t-soft GB/s"
+  " | copy GB/s |\n|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
 )
 
 
 def format_row(r: dict) -> str:
   return (
     f"| {r['case']} | {r['mode']} | {r['params']:,} | {r['leaves']} | {r['soft_us']:.1f} |"
-    f" {r['tsoft_us']:.1f} | {r['ratio']:.2f} | {r['soft_gbs']:.1f} | {r['tsoft_gbs']:.1f} |"
-    f" {r['copy_gbs']:.1f} |"
+    f" {r['tsoft_us']:.1f} | {r['ratio']:.2f} | {r['psoft_us']:.1f} | {r['ptsoft_us']:.1f} |"
+    f" {r['pratio']:.2f} | {r['pratio_tree']:.2f} | {r['soft_gbs']:.1f} |"
+    f" {r['ptsoft_gbs']:.1f} | {r['copy_gbs']:.1f} |"
   )
 
 
@@ -225,6 +243,45 @@ def kernel_rates(reps: int) -> None:
       )
 
 
+def mlp_forward(params: dict, x: jax.Array) -> jax.Array:
+  for i in range(len(params)):
+    layer = params[f"dense_{i}"]
+    x = x @ layer["kernel"] + layer["bias"]
+    x = jax.nn.swish(x) if i < len(params) - 1 else x
+  return x
+
+
+def unpack_cost(reps: int) -> None:
+  """What reading parameters through `unpack` costs: one forward pass of the paper's
+  value network (batch 1, as in the online actor-critic) from the pytree and from the
+  packed buffer, in-scan (the input is carried, so nothing is hoisted)."""
+  print("\n| forward pass (in-scan) | pytree µs | from packed µs | ratio |\n|---|---:|---:|---:|")
+  key = jax.random.PRNGKey(2)
+  for agents in (None, 40):
+    params = paper_tree(key, agents)
+    wrap = (lambda f: jax.vmap(f)) if agents is not None else (lambda f: f)
+    packed = wrap(lambda t: tsoft_jax.pack(t["value"]))(params)
+    x = jnp.ones((28,)) if agents is None else jnp.ones((agents, 28))
+
+    def scan_forward(read, wrap=wrap):
+      def one(p, x0):
+        def body(c, _):
+          return c + 1e-6 * mlp_forward(read(p), c)[..., :1], None
+
+        return jax.lax.scan(body, x0, None, length=SCAN_STEPS)[0]
+
+      return jax.jit(wrap(one))
+
+    tree_time = timed(scan_forward(lambda p: p["value"]), (params, x), reps, SCAN_STEPS)
+    packed_time = timed(scan_forward(lambda p: p.unpack()), (packed, x), reps, SCAN_STEPS)
+    label = "paper value net" + ("" if agents is None else f" x {agents}")
+    print(
+      f"| {label} | {tree_time * 1e6:.1f} | {packed_time * 1e6:.1f} |"
+      f" {packed_time / tree_time:.2f} |",
+      flush=True,
+    )
+
+
 def main() -> None:
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   parser.add_argument("--quick", action="store_true", help="small cases, fewer repetitions")
@@ -239,6 +296,7 @@ def main() -> None:
   run_case("paper", paper_tree(key), None, reps)
   run_case("paper@40", paper_tree(key, agents=40), 40, reps)
   run_case("1M", flat_tree(key, 1 << 20), None, reps)
+  unpack_cost(reps)
   if not args.quick:
     run_case("64M", flat_tree(key, 64 << 20), None, 3)
     kernel_rates(3)

@@ -5,23 +5,39 @@ A pure, jit- and vmap-friendly replacement of `optax.incremental_update`
 (Kobayashi & Ilboudo, Neural Networks 2021).
 """
 
+from tsoft_jax._packed import (
+  LeafDiagnostics,
+  PackedLayout,
+  PackedTree,
+  PackedTSoftState,
+  network_divergence,
+  pack,
+)
 from tsoft_jax._presets import PRESETS, TargetUpdateConfig, preset, stack_configs
 from tsoft_jax._update import (
   TSoftState,
+  init_packed_tsoft_state,
   init_tsoft_state,
   tsoft_incremental_update,
   tsoft_periodic_update,
   tsoft_statistics,
 )
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 __all__ = [
   "PRESETS",
+  "LeafDiagnostics",
+  "PackedLayout",
+  "PackedTSoftState",
+  "PackedTree",
   "TSoftState",
   "TargetUpdateConfig",
   "__version__",
+  "init_packed_tsoft_state",
   "init_tsoft_state",
+  "network_divergence",
+  "pack",
   "preset",
   "stack_configs",
   "tsoft_incremental_update",

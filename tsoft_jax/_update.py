@@ -14,8 +14,15 @@ from typing import Any, NamedTuple
 import chex
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from tsoft_jax import _validation
+from tsoft_jax._packed import (
+  LeafDiagnostics,
+  PackedLayout,
+  PackedTree,
+  PackedTSoftState,
+)
 
 _STAT_DTYPE = jnp.float32
 
@@ -59,23 +66,29 @@ def init_tsoft_state(
 
   Args:
     params: the (online or target) parameters; only their structure is used.
+      A `PackedTree` gives a `PackedTSoftState`.
     tau: the default update rate, in (0, 1]. May be traced (a concrete value
       is checked; a traced one cannot be).
     sigma2_init: initial sigma^2_i (the paper's "sigma_i = epsilon << 1").
 
   Returns:
     A `TSoftState` with W_i = (1 - tau) / tau, sigma^2_i = sigma2_init,
-    tau_i = tau and no skipped updates for every leaf.
+    tau_i = tau and no skipped updates for every leaf. Every leaf is a buffer
+    of its own, so the state can be donated to a jitted step.
   """
   _validation.check_tau(tau)
+  if isinstance(params, PackedTree):
+    return init_packed_tsoft_state(params.layout, tau, sigma2_init=sigma2_init)
   for path, leaf in _validation.leaves_with_paths(params):
     if leaf is not None:
       _validation.check_float_leaf(path, "params", leaf)
   tau = jnp.asarray(tau, _STAT_DTYPE)
 
   def per_leaf(value):
+    # A copy per leaf: leaves sharing one buffer could not be donated
+    # ("Attempt to donate the same buffer twice").
     def make(leaf):
-      return None if leaf is None else jnp.broadcast_to(value, ())
+      return None if leaf is None else jnp.array(value, copy=True)
 
     return jax.tree.map(make, params, is_leaf=_validation.is_none)
 
@@ -113,12 +126,13 @@ def _rates(
 def tsoft_incremental_update(
   online: chex.ArrayTree,
   target: chex.ArrayTree,
-  state: TSoftState,
+  state: TSoftState | PackedTSoftState,
   tau: chex.Numeric,
   nu: chex.Numeric,
   *,
   eps: float = 1e-8,
-) -> tuple[chex.ArrayTree, TSoftState]:
+  return_diagnostics: bool = False,
+) -> tuple[chex.ArrayTree, TSoftState] | tuple[chex.ArrayTree, TSoftState, LeafDiagnostics]:
   """One t-soft update of a target network (Alg. 1, l. 9-16).
 
   For every leaf i (a weight or a bias of a layer)::
@@ -134,6 +148,10 @@ def tsoft_incremental_update(
   With `nu = inf` every w_i is 1 and tau_i = tau: the soft update
   (`optax.incremental_update`). With `tau = 1`, W_i = 0 and tau_i = 1: the
   hard update (a copy), for any `nu`.
+
+  `online` and `target` may also be `PackedTree`s of one layout (with a
+  `PackedTSoftState`): the same rule, computed by one reduction and one
+  elementwise pass over the packed buffers.
 
   Examples:
     >>> import jax.numpy as jnp
@@ -152,24 +170,31 @@ def tsoft_incremental_update(
 
   Args:
     online: the online (main) parameters theta. Leaves may be of any float
-      dtype, or None.
+      dtype, or None. Or a `PackedTree`.
     target: the target parameters phi, with the structure and shapes of
-      `online`. Each new target leaf keeps the dtype of the old one.
-    state: the `TSoftState` from `init_tsoft_state` or a previous call.
+      `online`. Each new target leaf keeps the dtype of the old one. A
+      `PackedTree` of the same layout when `online` is one.
+    state: the `TSoftState` (a `PackedTSoftState` for packed trees) from
+      `init_tsoft_state` or a previous call.
     tau: the default update rate, in (0, 1]. A Python float or a JAX scalar;
       it may be traced (under `jit` or `vmap`), and then it cannot be checked.
     nu: the degrees of freedom, > 0; `math.inf` gives the soft update. May be
       traced, and then it cannot be checked.
     eps: guards the sigma^2 denominator.
+    return_diagnostics: also return the `LeafDiagnostics` (Delta^2_i and
+      mean |theta_i - phi_i| before the update) measured by the same pass.
 
   Returns:
-    `(new_target, new_state)`. A leaf whose online value is not finite keeps
+    `(new_target, new_state)`, or `(new_target, new_state, diagnostics)` with
+    `return_diagnostics=True`. A leaf whose online value is not finite keeps
     its target and statistics, and its `skipped` count grows by one.
 
   Raises:
-    ValueError: if the trees' structures or a leaf's shapes differ, or if a
-      concrete `tau` is outside (0, 1] or a concrete `nu` is not > 0.
-    TypeError: if a leaf is not of a floating dtype.
+    ValueError: if the trees' structures or a leaf's shapes differ (for packed
+      trees: their layouts or buffer shapes), or if a concrete `tau` is outside
+      (0, 1] or a concrete `nu` is not > 0.
+    TypeError: if a leaf is not of a floating dtype, or only one of `online`
+      and `target` is packed.
 
   References:
     Kobayashi & Ilboudo, "t-Soft Update of Target Network for Deep
@@ -178,12 +203,43 @@ def tsoft_incremental_update(
   """
   _validation.check_tau(tau)
   _validation.check_nu(nu)
+  tau_value = jnp.asarray(tau, _STAT_DTYPE)
+  inv_nu = 1.0 / jnp.asarray(nu, _STAT_DTYPE)
+  if isinstance(online, PackedTree) or isinstance(target, PackedTree):
+    result = _packed_update(online, target, state, tau_value, inv_nu, eps)
+  else:
+    result = _tree_update(online, target, state, tau_value, inv_nu, eps, return_diagnostics)
+  return result if return_diagnostics else result[:2]
+
+
+def _leaf_rule(delta2, stats, tau, inv_nu, eps, updatable):
+  """The per-leaf scalar algebra on stacked vectors; `updatable` masks leaves out.
+
+  Returns the applied rates (0 where a leaf is skipped or masked), the new
+  statistics and whether each leaf's Delta^2 was finite.
+  """
+  weight_sum, sigma2, old_rate, skipped = stats
+  finite = jnp.isfinite(delta2)
+  take = finite & updatable
+  rate, sigma2_next, weight_sum_next = _rates(
+    jnp.where(finite, delta2, 0.0), weight_sum, sigma2, tau, inv_nu, eps
+  )
+  applied = jnp.where(take, rate, 0.0)
+  new_stats = (
+    jnp.where(take, weight_sum_next, weight_sum),
+    jnp.where(take, sigma2_next, sigma2),
+    jnp.where(take, rate, old_rate),
+    skipped + (~finite).astype(jnp.int32),
+  )
+  return applied, new_stats, take
+
+
+def _tree_update(online, target, state, tau, inv_nu, eps, with_diagnostics):
+  if not isinstance(state, TSoftState):
+    raise TypeError(f"a pytree update needs a TSoftState, got {type(state).__name__}")
   _validation.check_same_structure(online, target, "online", "target")
   for field, name in zip(state, TSoftState._fields, strict=True):
     _validation.check_same_structure(target, field, "target", f"state.{name}")
-
-  tau = jnp.asarray(tau, _STAT_DTYPE)
-  inv_nu = 1.0 / jnp.asarray(nu, _STAT_DTYPE)
 
   paths = [p for p, _ in _validation.leaves_with_paths(target)]
   online_leaves = jax.tree.leaves(online, is_leaf=_validation.is_none)
@@ -196,6 +252,8 @@ def tsoft_incremental_update(
   active = [i for i, phi in enumerate(target_leaves) if phi is not None and jnp.size(phi) > 0]
   new_target = list(target_leaves)
   new_stats = [list(f) for f in stat_leaves]
+  delta2_leaves = [None if phi is None else jnp.zeros((), _STAT_DTYPE) for phi in target_leaves]
+  abs_leaves = list(delta2_leaves)
   if active:
     thetas = [_compute_view(online_leaves[i], target_leaves[i]) for i in active]
     phis = [_compute_view(target_leaves[i], target_leaves[i]) for i in active]
@@ -204,32 +262,109 @@ def tsoft_incremental_update(
     delta2 = jnp.stack(
       [jnp.mean(jnp.square(t - p)).astype(_STAT_DTYPE) for t, p in zip(thetas, phis, strict=True)]
     )
-    weight_sum, sigma2, old_rate, skipped = (
-      jnp.stack([jnp.asarray(f[i]) for i in active]) for f in stat_leaves
-    )
-    finite = jnp.isfinite(delta2)
-    rate, sigma2_next, weight_sum_next = _rates(
-      jnp.where(finite, delta2, 0.0), weight_sum, sigma2, tau, inv_nu, eps
-    )
-    applied = jnp.where(finite, rate, 0.0)
-    updated_stats = (
-      jnp.where(finite, weight_sum_next, weight_sum),
-      jnp.where(finite, sigma2_next, sigma2),
-      jnp.where(finite, rate, old_rate),
-      skipped + (~finite).astype(jnp.int32),
+    stats = tuple(jnp.stack([jnp.asarray(f[i]) for i in active]) for f in stat_leaves)
+    applied, updated_stats, take = _leaf_rule(
+      delta2, stats, tau, inv_nu, eps, jnp.ones(delta2.shape, bool)
     )
     for k, i in enumerate(active):
       theta, phi = thetas[k], phis[k]
       r = applied[k].astype(phi.dtype)
       # The expression of optax.incremental_update, so nu = inf matches it to
       # rounding; the select masks theta's NaN/Inf on a skipped leaf.
-      blended = jnp.where(finite[k], r * theta + (1.0 - r) * phi, phi)
+      blended = jnp.where(take[k], r * theta + (1.0 - r) * phi, phi)
       new_target[i] = blended.astype(jnp.result_type(target_leaves[i]))
       for field, values in zip(new_stats, updated_stats, strict=True):
         field[i] = values[k]
+      delta2_leaves[i] = delta2[k]
+      if with_diagnostics:
+        abs_leaves[i] = jnp.mean(jnp.abs(theta - phi)).astype(_STAT_DTYPE)
 
   unflatten = lambda leaves: jax.tree.unflatten(treedef, leaves)
-  return unflatten(new_target), TSoftState(*(unflatten(f) for f in new_stats))
+  diagnostics = None
+  if with_diagnostics:
+    diagnostics = LeafDiagnostics(unflatten(delta2_leaves), unflatten(abs_leaves))
+  return unflatten(new_target), TSoftState(*(unflatten(f) for f in new_stats)), diagnostics
+
+
+def _packed_update(online, target, state, tau, inv_nu, eps):
+  if not (isinstance(online, PackedTree) and isinstance(target, PackedTree)):
+    raise TypeError(
+      "online and target must both be PackedTree or both be ordinary pytrees, got "
+      f"{type(online).__name__} and {type(target).__name__}"
+    )
+  if online.layout != target.layout:
+    raise ValueError("online and target are packed with different layouts")
+  if not isinstance(state, PackedTSoftState):
+    raise TypeError(
+      f"a packed update needs a PackedTSoftState (init_tsoft_state(packed, tau)), "
+      f"got {type(state).__name__}"
+    )
+  layout = target.layout
+  n = layout.num_leaves
+  for name, buf in (("online", online.buffer), ("target", target.buffer)):
+    if jnp.shape(buf) != layout.shape:
+      raise ValueError(
+        f"{name} buffer has shape {jnp.shape(buf)}, the layout {layout.shape}; "
+        "jax.vmap over leading (batch) axes"
+      )
+    _validation.check_float_leaf("(packed buffer)", name, buf)
+  for name, field in zip(PackedTSoftState._fields, state, strict=True):
+    if jnp.shape(field) != (n,):
+      raise ValueError(
+        f"state.{name} has shape {jnp.shape(field)}, expected ({n},) for this layout; "
+        "jax.vmap over leading (batch) axes"
+      )
+
+  target_dtype = jnp.result_type(target.buffer)
+  compute = jnp.promote_types(target_dtype, _STAT_DTYPE)
+  theta = jnp.asarray(online.buffer).astype(compute)
+  phi = jnp.asarray(target.buffer).astype(compute)
+  sizes = np.asarray(layout.sizes, np.float64)
+  row_leaf = layout.row_leaf()
+  inv_size = jnp.asarray(1.0 / np.maximum(sizes, 1.0), compute)
+
+  def leaf_means(elementwise):
+    # One reduction over both buffers gives every row's sum (padding is zero in
+    # both, so it adds nothing); a segment sum over the rows gives every leaf's.
+    if not layout.rows:
+      return jnp.zeros((n,), _STAT_DTYPE)
+    row_sums = jnp.sum(elementwise(theta - phi), axis=1)
+    leaf_sums = jax.ops.segment_sum(row_sums, row_leaf, n, indices_are_sorted=True)
+    return (leaf_sums * inv_size).astype(_STAT_DTYPE)
+
+  delta2 = leaf_means(jnp.square)
+  # A second reduction over the same inputs; XLA drops it unless the caller reads
+  # it (XLA:CPU does not fuse two reductions into one pass; RESULTS.md measures it).
+  mean_abs = leaf_means(jnp.abs)
+  applied, new_stats, take = _leaf_rule(
+    delta2, tuple(state), tau, inv_nu, eps, jnp.asarray(sizes > 0)
+  )
+  if layout.rows:
+    r = applied.astype(compute)[row_leaf][:, None]
+    keep = take[row_leaf][:, None]
+    blended = jnp.where(keep, r * theta + (1.0 - r) * phi, phi).astype(target_dtype)
+  else:
+    blended = target.buffer
+  return (
+    PackedTree(blended, layout),
+    PackedTSoftState(*new_stats),
+    LeafDiagnostics(delta2, mean_abs),
+  )
+
+
+def init_packed_tsoft_state(
+  layout: PackedLayout, tau: chex.Numeric, *, sigma2_init: float = 1e-8
+) -> PackedTSoftState:
+  """`init_tsoft_state` for a packed tree: vectors over `layout`'s leaves."""
+  _validation.check_tau(tau)
+  tau = jnp.asarray(tau, _STAT_DTYPE)
+  n = layout.num_leaves
+  return PackedTSoftState(
+    weight_sum=jnp.full((n,), (1.0 - tau) / tau, _STAT_DTYPE),
+    sigma2=jnp.full((n,), sigma2_init, _STAT_DTYPE),
+    rate=jnp.full((n,), tau, _STAT_DTYPE),
+    skipped=jnp.zeros((n,), jnp.int32),
+  )
 
 
 def _compute_view(leaf: Any, target_leaf: Any) -> jax.Array:
@@ -241,14 +376,15 @@ def _compute_view(leaf: Any, target_leaf: Any) -> jax.Array:
 def tsoft_periodic_update(
   online: chex.ArrayTree,
   target: chex.ArrayTree,
-  state: TSoftState,
+  state: TSoftState | PackedTSoftState,
   step: chex.Numeric,
   period: chex.Numeric,
   tau: chex.Numeric,
   nu: chex.Numeric,
   *,
   eps: float = 1e-8,
-) -> tuple[chex.ArrayTree, TSoftState]:
+  return_diagnostics: bool = False,
+) -> tuple[chex.ArrayTree, TSoftState] | tuple[chex.ArrayTree, TSoftState, LeafDiagnostics]:
   """The t-soft update applied every `period` steps (the interval n, Alg. 1 l. 8).
 
   Updates when `step % period == 0` and otherwise returns `target` and
@@ -275,16 +411,27 @@ def tsoft_periodic_update(
     tau: the default update rate, in (0, 1].
     nu: the degrees of freedom, > 0 (inf: soft update).
     eps: guards the sigma^2 denominator.
+    return_diagnostics: also return the `LeafDiagnostics` of `online` against
+      `target`, measured on every step (also those that do not update).
 
   Returns:
-    `(new_target, new_state)`.
+    `(new_target, new_state)`, or `(new_target, new_state, diagnostics)`.
+    Works on `PackedTree`s as `tsoft_incremental_update` does.
   """
   _validation.check_period(period)
-  return jax.lax.cond(
-    jnp.mod(step, period) == 0,
-    lambda: tsoft_incremental_update(online, target, state, tau, nu, eps=eps),
-    lambda: (target, state),
-  )
+
+  def update():
+    return tsoft_incremental_update(
+      online, target, state, tau, nu, eps=eps, return_diagnostics=return_diagnostics
+    )
+
+  def keep():
+    if not return_diagnostics:
+      return target, state
+    # The same pass, for its measurements only (XLA drops the unused blend).
+    return target, state, update()[2]
+
+  return jax.lax.cond(jnp.mod(step, period) == 0, update, keep)
 
 
 def tsoft_statistics(state: TSoftState) -> dict[str, jax.Array]:
@@ -302,15 +449,21 @@ def tsoft_statistics(state: TSoftState) -> dict[str, jax.Array]:
     0.25
 
   Args:
-    state: a `TSoftState`.
+    state: a `TSoftState` or a `PackedTSoftState`.
 
   Returns:
     A dict with `rate_mean`, `rate_min`, `rate_max`, `sigma2_mean`,
     `sigma2_min`, `sigma2_max` (float32 scalars) and `skipped` (the total of
     skipped leaf updates, int32).
   """
-  rates = jnp.stack(jax.tree.leaves(state.rate))
-  sigma2 = jnp.stack(jax.tree.leaves(state.sigma2))
+  if isinstance(state, PackedTSoftState):
+    # Vectors over the packed leaves, possibly with leading batch axes.
+    rates, sigma2 = jnp.moveaxis(state.rate, -1, 0), jnp.moveaxis(state.sigma2, -1, 0)
+    skipped = jnp.moveaxis(state.skipped, -1, 0)
+  else:
+    rates = jnp.stack(jax.tree.leaves(state.rate))
+    sigma2 = jnp.stack(jax.tree.leaves(state.sigma2))
+    skipped = jnp.stack(jax.tree.leaves(state.skipped))
   return {
     "rate_mean": jnp.mean(rates, axis=0),
     "rate_min": jnp.min(rates, axis=0),
@@ -318,5 +471,5 @@ def tsoft_statistics(state: TSoftState) -> dict[str, jax.Array]:
     "sigma2_mean": jnp.mean(sigma2, axis=0),
     "sigma2_min": jnp.min(sigma2, axis=0),
     "sigma2_max": jnp.max(sigma2, axis=0),
-    "skipped": jnp.sum(jnp.stack(jax.tree.leaves(state.skipped)), axis=0),
+    "skipped": jnp.sum(skipped, axis=0),
   }

@@ -1,0 +1,317 @@
+"""A packed parameter layout: one contiguous buffer per tree, and t-soft on it.
+
+XLA:CPU runs each leaf's reduction as its own small kernel, so on a pytree of many
+small leaves the per-leaf statistic of t-soft costs far more than the blend. Packed,
+a whole tree is one `(rows, width)` buffer in which every leaf starts on a row
+boundary and its padding is zero: one row reduction and one segment sum give every
+leaf's Delta^2_i, and one elementwise pass applies every leaf's tau_i.
+
+`PackedTree` is a pytree whose only child is the buffer (the layout is static
+auxiliary data), so `jax.jit`, `jax.vmap`, `jax.tree.map`, `optax.apply_updates` and
+checkpointing treat it as one array.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, NamedTuple
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from tsoft_jax import _validation
+
+DEFAULT_WIDTH = 128  # SIMD- and cache-line-friendly, and the TPU lane width.
+
+
+@dataclasses.dataclass(frozen=True, eq=True)
+class PackedLayout:
+  """Where each leaf of a parameter tree lives in a packed `(rows, width)` buffer.
+
+  Static (hashable): built once from a tree by `PackedLayout.from_tree` or `pack`,
+  then shared by every tree of the same structure (online, target, gradients,
+  optimizer moments). Leaf k occupies rows `row_starts[k] : row_starts[k] +
+  row_counts[k]`, filled in C order; the rest of its last row is zero padding.
+  `None` leaves take no rows and unpack to `None`; zero-size leaves take no rows.
+
+  Attributes:
+    treedef: the tree's structure (None counted as a leaf).
+    paths: `jax.tree_util.keystr` path of every packed (non-None) leaf.
+    shapes: the shape of every packed leaf.
+    dtypes: the dtype name of every packed leaf in the tree it was built from.
+    none_mask: for every leaf of `treedef`, whether it is None.
+    row_starts, row_counts: each packed leaf's first row and number of rows.
+    width: the buffer's row length.
+    rows: the buffer's number of rows.
+  """
+
+  treedef: Any
+  paths: tuple[str, ...]
+  shapes: tuple[tuple[int, ...], ...]
+  dtypes: tuple[str, ...]
+  none_mask: tuple[bool, ...]
+  row_starts: tuple[int, ...]
+  row_counts: tuple[int, ...]
+  width: int
+  rows: int
+
+  @classmethod
+  def from_tree(cls, tree: chex.ArrayTree, *, width: int = DEFAULT_WIDTH) -> PackedLayout:
+    """The layout of `tree` (only its structure, shapes and dtypes are read).
+
+    Raises:
+      ValueError: if `width` is not a positive integer.
+      TypeError: if a leaf is not of a floating dtype.
+    """
+    if int(width) != width or width < 1:
+      raise ValueError(f"width must be a positive integer, got {width}")
+    width = int(width)
+    flat, treedef = jax.tree.flatten(tree, is_leaf=_validation.is_none)
+    paths, shapes, dtypes, starts, counts, none_mask = [], [], [], [], [], []
+    row = 0
+    for (path, _), leaf in zip(_validation.leaves_with_paths(tree), flat, strict=True):
+      none_mask.append(leaf is None)
+      if leaf is None:
+        continue
+      _validation.check_float_leaf(path, "tree", leaf)
+      shape = tuple(int(d) for d in np.shape(leaf))
+      size = math.prod(shape)
+      paths.append(path)
+      shapes.append(shape)
+      dtypes.append(jnp.dtype(jnp.result_type(leaf)).name)
+      starts.append(row)
+      counts.append(-(-size // width))
+      row += counts[-1]
+    return cls(
+      treedef=treedef,
+      paths=tuple(paths),
+      shapes=tuple(shapes),
+      dtypes=tuple(dtypes),
+      none_mask=tuple(none_mask),
+      row_starts=tuple(starts),
+      row_counts=tuple(counts),
+      width=width,
+      rows=row,
+    )
+
+  @property
+  def num_leaves(self) -> int:
+    """Packed (non-None) leaves, zero-size ones included: the length of the statistics."""
+    return len(self.paths)
+
+  @property
+  def sizes(self) -> tuple[int, ...]:
+    """Elements of each packed leaf."""
+    return tuple(math.prod(s) for s in self.shapes)
+
+  @property
+  def shape(self) -> tuple[int, int]:
+    """The buffer's shape, `(rows, width)`."""
+    return (self.rows, self.width)
+
+  def row_leaf(self) -> np.ndarray:
+    """The packed leaf each buffer row belongs to, int32 of shape `(rows,)`."""
+    return np.repeat(np.arange(self.num_leaves, dtype=np.int32), self.row_counts)
+
+  def leaf_index(self, path: str) -> int:
+    """The index of the leaf with `keystr` path `path` in the statistics."""
+    try:
+      return self.paths.index(path)
+    except ValueError:
+      raise ValueError(f"no packed leaf {path}; leaves: {', '.join(self.paths)}") from None
+
+  def pack(self, tree: chex.ArrayTree, dtype: Any = None) -> PackedTree:
+    """Packs a tree of this layout's structure and shapes into one buffer.
+
+    One copy of every element (a concatenation); padding is zero.
+
+    Args:
+      tree: a tree with this layout's structure and leaf shapes.
+      dtype: the buffer's dtype; by default the common dtype of the leaves (they
+        must agree: pack a mixed-precision tree with an explicit `dtype`).
+
+    Returns:
+      A `PackedTree`.
+
+    Raises:
+      ValueError: if the structure or a leaf's shape differs, or the leaves' dtypes
+        differ and no `dtype` is given.
+    """
+    flat = self._packed_leaves(tree)
+    if dtype is None:
+      kinds = {jnp.dtype(jnp.result_type(leaf)) for leaf in flat}
+      if len(kinds) > 1:
+        raise ValueError(
+          f"leaves have different dtypes ({', '.join(sorted(k.name for k in kinds))}); "
+          "pass dtype= to pack them into one buffer"
+        )
+      dtype = kinds.pop() if kinds else jnp.dtype(jnp.float32)
+    pieces = []
+    for leaf, count in zip(flat, self.row_counts, strict=True):
+      flat_leaf = jnp.ravel(jnp.asarray(leaf, dtype))
+      pad = count * self.width - flat_leaf.size
+      pieces.append(jnp.pad(flat_leaf, (0, pad)) if pad else flat_leaf)
+    if not pieces:
+      return PackedTree(jnp.zeros(self.shape, dtype), self)
+    return PackedTree(jnp.concatenate(pieces).reshape(self.shape), self)
+
+  def unpack(self, buffer: jax.Array) -> chex.ArrayTree:
+    """The tree held by a `(rows, width)` buffer (leaves in the buffer's dtype).
+
+    Each leaf is a slice and a reshape of the buffer: under `jit` XLA fuses them
+    into whatever reads the leaf, or writes a copy of that leaf (on CPU a matmul
+    operand taken from a slice usually becomes a copy of its bytes); called
+    eagerly, every leaf is a copy. `benchmarks/bench_update.py` measures it.
+    """
+    buffer = jnp.asarray(buffer)
+    if buffer.shape != self.shape:
+      raise ValueError(
+        f"buffer shape {buffer.shape} does not match the layout's {self.shape}; "
+        "jax.vmap over leading (batch) axes"
+      )
+    flat = buffer.reshape(-1)
+    leaves = []
+    for start, shape, size in zip(self.row_starts, self.shapes, self.sizes, strict=True):
+      offset = start * self.width
+      leaves.append(flat[offset : offset + size].reshape(shape))
+    it = iter(leaves)
+    return jax.tree.unflatten(self.treedef, [None if n else next(it) for n in self.none_mask])
+
+  def _packed_leaves(self, tree: chex.ArrayTree) -> list[Any]:
+    treedef = jax.tree.structure(tree, is_leaf=_validation.is_none)
+    if treedef != self.treedef:
+      raise ValueError(f"tree structure {treedef} does not match the layout's {self.treedef}")
+    flat = [x for x in jax.tree.leaves(tree, is_leaf=_validation.is_none) if x is not None]
+    for path, leaf, shape in zip(self.paths, flat, self.shapes, strict=True):
+      if tuple(np.shape(leaf)) != shape:
+        raise ValueError(
+          f"leaf {path}: shape {tuple(np.shape(leaf))} differs from the layout's {shape}"
+        )
+      _validation.check_float_leaf(path, "tree", leaf)
+    return flat
+
+  def state_to_tree(self, state: PackedTSoftState) -> Any:
+    """A `PackedTSoftState` as the pytree `TSoftState` (same numbers, leaf by leaf).
+
+    Batched states (leading axes before the leaf axis) convert leaf by leaf too.
+    """
+    from tsoft_jax._update import TSoftState
+
+    def to_tree(values: jax.Array) -> Any:
+      it = iter(values[..., k] for k in range(self.num_leaves))
+      return jax.tree.unflatten(self.treedef, [None if n else next(it) for n in self.none_mask])
+
+    return TSoftState(*(to_tree(jnp.asarray(f)) for f in state))
+
+  def state_from_tree(self, state: Any) -> PackedTSoftState:
+    """The pytree `TSoftState` of a tree of this layout as a `PackedTSoftState`."""
+
+    def from_tree(field: Any) -> jax.Array:
+      leaves = [x for x in jax.tree.leaves(field, is_leaf=_validation.is_none) if x is not None]
+      if len(leaves) != self.num_leaves:
+        raise ValueError(f"state has {len(leaves)} leaves, the layout {self.num_leaves}")
+      return jnp.stack([jnp.asarray(x) for x in leaves], axis=-1)
+
+    return PackedTSoftState(*(from_tree(f) for f in state))
+
+
+@jax.tree_util.register_pytree_node_class
+class PackedTree:
+  """A parameter tree packed into one `(rows, width)` buffer by a `PackedLayout`.
+
+  A pytree with one child, `buffer`; `layout` is static. `unpack()` gives the tree.
+
+  Examples:
+    >>> import jax.numpy as jnp
+    >>> import tsoft_jax
+    >>> params = {"w": jnp.ones((2, 3)), "b": jnp.zeros(3)}
+    >>> packed = tsoft_jax.pack(params, width=4)
+    >>> packed.buffer.shape  # b: 1 row, w: 2 rows (6 values + 2 zeros of padding)
+    (3, 4)
+    >>> packed.unpack()["w"].tolist()
+    [[1.0, 1.0, 1.0], [1.0, 1.0, 1.0]]
+  """
+
+  __slots__ = ("buffer", "layout")
+
+  def __init__(self, buffer: jax.Array, layout: PackedLayout):
+    self.buffer = buffer
+    self.layout = layout
+
+  def unpack(self) -> chex.ArrayTree:
+    """The tree (see `PackedLayout.unpack` for what it costs)."""
+    return self.layout.unpack(self.buffer)
+
+  @property
+  def dtype(self):
+    return self.buffer.dtype
+
+  def tree_flatten(self):
+    return (self.buffer,), self.layout
+
+  @classmethod
+  def tree_unflatten(cls, layout, children):
+    return cls(children[0], layout)
+
+  def __repr__(self) -> str:
+    return (
+      f"PackedTree(shape={getattr(self.buffer, 'shape', None)}, "
+      f"dtype={getattr(self.buffer, 'dtype', None)}, leaves={self.layout.num_leaves})"
+    )
+
+
+def pack(tree: chex.ArrayTree, *, width: int = DEFAULT_WIDTH, dtype: Any = None) -> PackedTree:
+  """Packs a parameter tree into one buffer, building its layout.
+
+  Pack further trees of the same structure with `packed.layout.pack(tree)`.
+
+  Args:
+    tree: a pytree of floating-point arrays (None leaves allowed).
+    width: the buffer's row length; every leaf starts on a row.
+    dtype: the buffer's dtype (default: the leaves' common dtype).
+
+  Returns:
+    A `PackedTree`.
+  """
+  return PackedLayout.from_tree(tree, width=width).pack(tree, dtype)
+
+
+class PackedTSoftState(NamedTuple):
+  """`TSoftState` for a `PackedTree`: each field is a vector over the packed leaves.
+
+  Field k of each vector belongs to `layout.paths[k]`; the meanings are those of
+  `TSoftState` (W_i, sigma^2_i, the last tau_i, the skipped count).
+  `PackedLayout.state_to_tree` / `state_from_tree` convert to and from it.
+  """
+
+  weight_sum: jax.Array
+  sigma2: jax.Array
+  rate: jax.Array
+  skipped: jax.Array
+
+
+class LeafDiagnostics(NamedTuple):
+  """What an update measured on the way, from its one reduction pass.
+
+  For the pytree update each field has the parameters' structure (one scalar per
+  leaf); for the packed update it is a vector over the packed leaves.
+
+  Attributes:
+    delta2: Delta^2_i = mean((theta_i - phi_i)^2) before the update (eq. 9).
+    mean_abs_diff: mean |theta_i - phi_i| before the update (the divergence of the
+      paper's Fig. 7, per leaf).
+  """
+
+  delta2: Any
+  mean_abs_diff: Any
+
+
+def network_divergence(layout: PackedLayout, diagnostics: LeafDiagnostics) -> jax.Array:
+  """mean |theta - phi| over every element of the packed tree, from the diagnostics."""
+  sizes = jnp.asarray(layout.sizes, jnp.float32)
+  total = jnp.maximum(jnp.sum(sizes), 1.0)
+  per_leaf = jnp.where(sizes > 0, diagnostics.mean_abs_diff, 0.0)
+  return jnp.sum(per_leaf * sizes, axis=-1) / total
