@@ -23,9 +23,9 @@ import jax.numpy as jnp
 import numpy as np
 from bench_update import timed
 
-from experiments.config import TaskConfig
+from experiments.config import StudyConfig, TaskConfig
 from experiments.study import resolved
-from experiments.train import StudyConfig, make_train
+from experiments.train import make_train
 
 
 def copy_bandwidth(n_floats: int) -> float:
@@ -75,16 +75,21 @@ def breakdown(trainer, n_agents: int, steps: int = 50) -> list[tuple[str, float]
     obs=jnp.full((n_agents, obs_size), 0.1),
     action=jnp.full((n_agents, act_size), 0.2),
     reward=jnp.ones(n_agents),
-    next_obs=jnp.full((n_agents, obs_size), 0.2),
+    next_value=jnp.full((n_agents,), 0.2),
     terminated=jnp.zeros(n_agents),
     episode_end=jnp.zeros(n_agents),
   )
   method = tsoft_jax.preset("t-soft")
 
   def full(s):
-    return jax.vmap(
-      lambda a, t: agent_lib.agent_step(networks, optimizer, config.agent, method, a, t)[0]
-    )(s, tr)
+    def one(a, t):
+      # The whole per-step learning work: look-ahead at s_{t+1} and the update at s_t.
+      ahead = agent_lib.look_ahead(networks, a.target, t.obs, t.obs, jax.random.PRNGKey(0))
+      return agent_lib.agent_step(networks, optimizer, config.agent, method, a, t, ahead.baseline)[
+        0
+      ]
+
+    return jax.vmap(one)(s, tr)
 
   def grads(s):
     def one(a, t):

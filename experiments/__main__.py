@@ -54,7 +54,7 @@ def _methods(text: str) -> tuple[str, ...]:
 
 
 def _study_args(p: argparse.ArgumentParser) -> None:
-  from experiments.envs import BACKENDS
+  from experiments.config import BACKENDS
 
   p.add_argument("--seeds", type=_positive_int, default=DEFAULT_SEEDS, help="trials per method")
   p.add_argument("--backend", choices=BACKENDS, default=None, help="default: the task's")
@@ -69,7 +69,7 @@ def _study_args(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-  from experiments.envs import TASKS
+  from experiments.config import TASKS
 
   parser = argparse.ArgumentParser(
     prog="python -m experiments",
@@ -105,8 +105,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _config(args, task: str, methods, episodes: int):
-  from experiments.config import AgentConfig, NetworkConfig, TaskConfig
-  from experiments.train import StudyConfig
+  from experiments.config import AgentConfig, NetworkConfig, StudyConfig, TaskConfig
 
   return StudyConfig(
     task=TaskConfig(task, args.backend, args.episode_length, episodes),
@@ -120,16 +119,16 @@ def _config(args, task: str, methods, episodes: int):
 
 
 def _finish(out_dir: Path) -> None:
-  print(f"results: {out_dir}/summary.md, {out_dir}/episodes.csv, {out_dir}/scores.csv")
-  figures = ", ".join(
-    str(out_dir / f) for f in ("learning_curves.png", "scores.png", "tau.png", "divergence.png")
-  )
-  print(f"figures: {figures}")
+  from experiments.config import EPISODES_FILE, FIGURE_FILES, SCORES_FILE, SUMMARY_FILE
+
+  print(f"results: {out_dir}/{SUMMARY_FILE}, {out_dir}/{EPISODES_FILE}, {out_dir}/{SCORES_FILE}")
+  print(f"figures: {', '.join(str(out_dir / f) for f in FIGURE_FILES)}")
 
 
 def main(argv: list[str] | None = None) -> int:
   args = build_parser().parse_args(argv)
-  from experiments import results, study
+  # plot and report read the CSVs only: they import no physics engine.
+  from experiments import results
 
   if args.command in ("plot", "report"):
     if not (args.dir / "scores.csv").exists():
@@ -141,6 +140,8 @@ def main(argv: list[str] | None = None) -> int:
     else:
       print(results.write_report(args.dir))
     return 0
+
+  from experiments import study
 
   try:
     if args.command == "run":

@@ -1,9 +1,10 @@
-"""The paper's online actor-critic: one transition, one update (SPEC §4).
+"""The paper's online actor-critic: one transition, one update (docs/algorithm.md).
 
-`init_agent` builds one agent's state; `agent_step` runs one online step on one
-transition: act with the target policy, learn from the result, update both target
-networks through `tsoft_jax`. Both are pure and written for a single agent, so a study
-vmaps them over agents (methods x seeds).
+`init_agent` builds one agent's state; `look_ahead` evaluates the target networks at the
+next state before the update (the baseline and the next action, carried to the next step
+as the authors' loop does); `agent_step` runs one online step on one transition and
+updates both target networks through `tsoft_jax`. All are pure and written for a single
+agent, so a study vmaps them over agents (methods x seeds).
 """
 
 from __future__ import annotations
@@ -95,25 +96,73 @@ class Transition(NamedTuple):
   obs: jax.Array  # s_t
   action: jax.Array  # a_t, unbounded (before the sigmoid map)
   reward: jax.Array  # r_t
-  next_obs: jax.Array  # s_{t+1}: the true next observation, also at truncation
+  next_value: jax.Array  # V_phi(s_{t+1}) at the true next state, before step t's update
   terminated: jax.Array  # 1.0 for a real termination (no bootstrap)
   episode_end: jax.Array  # 1.0 if the episode ended (terminated or truncated)
+
+
+class Baseline(NamedTuple):
+  """The target networks' outputs at the state an action is taken in (the "past" networks).
+
+  Computed when the state is first seen, *before* the update of the step that produced it,
+  and carried to the next step (the authors' timing; docs/algorithm.md, "Timing"). So with
+  `none` (the target copies the online net after every update) the baseline is the network
+  of the previous update, never the one being updated.
+  """
+
+  policy: distributions.StudentTParams  # pi_zeta(.|s)
+  value: jax.Array  # V_phi(s)
+
+
+class Lookahead(NamedTuple):
+  """What step t computes at s_{t+1} with the targets before its own update."""
+
+  next_value: jax.Array  # V_phi at the true next state (the bootstrap of step t)
+  baseline: Baseline  # at the state the next action is taken in (a new episode's first)
+  action: jax.Array  # a_{t+1} ~ pi_zeta(.|that state)
 
 
 class StepInfo(NamedTuple):
   """Per-step diagnostics."""
 
   td_error: jax.Array  # the regularised delta
+  ratio: jax.Array  # rho = pi_eta(a|s) / pi_zeta(a|s), zeta the carried baseline
   trace_decay: jax.Array  # d_t
   divergence: jax.Array  # mean|theta - phi| + mean|eta - zeta| after the update
   value_rate: dict  # tsoft_statistics of the value target
   policy_rate: dict  # tsoft_statistics of the policy target
 
 
+def baseline(networks: Networks, target: Any, obs: jax.Array) -> Baseline:
+  """The target networks' outputs at `obs`."""
+  return Baseline(
+    policy=networks.policy.apply({"params": target["policy"]}, obs),
+    value=networks.value.apply({"params": target["value"]}, obs),
+  )
+
+
 def act(networks: Networks, state: AgentState, obs: jax.Array, key: jax.Array) -> jax.Array:
   """Samples an (unbounded) action from the target policy zeta (paper, appendix A)."""
   dist = networks.policy.apply({"params": state.target["policy"]}, obs)
   return distributions.sample(key, dist)
+
+
+def look_ahead(
+  networks: Networks, target: Any, final_obs: jax.Array, obs: jax.Array, key: jax.Array
+) -> Lookahead:
+  """The target outputs at s_{t+1} before step t's update, and the next action.
+
+  `final_obs` is the true next observation (the bootstrap); `obs` the one the next action
+  is taken in: the same state, or the new episode's first after an episode end. The value
+  net runs once on both (a batch of 2), the policy once.
+  """
+  values = networks.value.apply({"params": target["value"]}, jnp.stack([final_obs, obs]))
+  dist = networks.policy.apply({"params": target["policy"]}, obs)
+  return Lookahead(
+    next_value=values[0],
+    baseline=Baseline(policy=dist, value=values[1]),
+    action=distributions.sample(key, dist),
+  )
 
 
 def act_deterministic(networks: Networks, params: Any, obs: jax.Array) -> jax.Array:
@@ -124,7 +173,7 @@ def act_deterministic(networks: Networks, params: Any, obs: jax.Array) -> jax.Ar
 def importance_weights(
   td_error: jax.Array, ratio: jax.Array, epsilon: jax.Array, regularizer: str
 ) -> tuple[jax.Array, jax.Array]:
-  """The critic and policy weights w_V, w_pi (SPEC §4.4), treated as constants.
+  """The critic and policy weights w_V, w_pi (docs/algorithm.md §4.4), treated as constants.
 
   w_V is the signed clip of the authors' code; w_pi is PPO-RPE's (a reconstruction,
   "ppo-rpe") or the same signed clip ("signed-clip").
@@ -154,9 +203,10 @@ def agent_step(
   method: tsoft_jax.TargetUpdateConfig,
   state: AgentState,
   transition: Transition,
+  baseline: Baseline,
   learning: jax.Array | None = None,
 ) -> tuple[AgentState, StepInfo]:
-  """One online update on one transition (SPEC §4, steps 1-10).
+  """One online update on one transition (docs/algorithm.md, steps 1-10).
 
   Args:
     networks: the value and policy modules.
@@ -164,7 +214,10 @@ def agent_step(
     agent: the hyper-parameters; floats may be traced.
     method: the target update (n, tau, nu); may be traced.
     state: the agent before the step.
-    transition: s_t, a_t (sampled from the target policy), r_t, s_{t+1} and flags.
+    transition: s_t, a_t (sampled from the target policy), r_t, the bootstrap value at
+      s_{t+1} (from `look_ahead`) and flags.
+    baseline: the target outputs at s_t, carried from the previous step's `look_ahead`
+      (`baseline(networks, target, s_0)` at the first state of the run).
     learning: optional boolean scalar; where false, the networks and their targets are
       left unchanged (an agent that finished its budget). The select sits right after
       each update, where XLA can fuse it into the update's own kernel.
@@ -179,8 +232,7 @@ def agent_step(
 
   # 1. TD error with the target value net; bootstrap unless the episode really terminated.
   value, value_grad = jax.value_and_grad(value_apply)(state.params["value"], obs)
-  target_values = value_apply(state.target["value"], jnp.stack([obs, transition.next_obs]))
-  target_value_now, next_value = target_values[0], target_values[1]
+  next_value = transition.next_value
   td0 = (1 - gamma) * transition.reward + gamma * (1 - transition.terminated) * next_value - value
 
   # 2. Regularised TD error: |delta| (TD regularisation) and entropy folded into the reward.
@@ -195,7 +247,7 @@ def agent_step(
   td = jax.lax.stop_gradient(td)
 
   # 3.-4. Importance ratio to the baseline (target) policy, and the weights.
-  target_dist = policy_apply(state.target["policy"], obs)
+  target_dist = baseline.policy
   ratio = jnp.exp(log_prob - distributions.log_prob(target_dist, action))
   w_value, w_policy = importance_weights(td, ratio, agent.ppo_epsilon, agent.policy_regularizer)
 
@@ -206,7 +258,7 @@ def agent_step(
   }
 
   # 6. Adaptive decay from the divergence to the targets ("past" networks).
-  divergence = traces.trace_divergence(distributions.kl(dist, target_dist), value, target_value_now)
+  divergence = traces.trace_divergence(distributions.kl(dist, target_dist), value, baseline.value)
 
   # 7. Two time-scale traces; 10. (in the same pass) if the episode ends here, the state
   # carried to the next step, which starts a new episode, has e = r = 0 and S = 0.
@@ -248,6 +300,7 @@ def agent_step(
   )
   info = StepInfo(
     td_error=td,
+    ratio=jax.lax.stop_gradient(ratio),
     trace_decay=decay,
     divergence=_mean_abs_difference(params["value"], target["value"])
     + _mean_abs_difference(params["policy"], target["policy"]),

@@ -1,16 +1,42 @@
-"""Configuration of the experiment stack: one frozen dataclass per part.
+"""Configuration of the experiment stack: one frozen dataclass per part, and the study.
 
-Defaults are the paper's (Tables 1-2) and SPEC.md's. Each config is a
-`flax.struct.dataclass`: static fields (sizes, counts, names; `pytree_node=False`)
-are part of the compiled program, while float fields are pytree leaves and stay
-traceable, so one compiled program can sweep them with `jax.vmap`.
+Defaults are the paper's (Tables 1-2) and docs/algorithm.md's. Each part's config is a
+`flax.struct.dataclass`: static fields (sizes, counts, names; `pytree_node=False`) are
+part of the compiled program, while the float fields of `AgentConfig` and
+`OptimizerConfig` are pytree leaves that the trainer receives per agent, traced
+(`AgentSpec`), so one compiled program runs agents with different values (a sweep over
+beta_TD or the learning rate, say) as it runs different target-update methods.
+
+This module imports no physics engine: `results.py` and the CLI's `plot` and `report`
+use `StudyConfig`, `LOG_FIELDS` and the output file names from here.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from typing import NamedTuple
 
+import jax
+import jax.numpy as jnp
 from flax import struct
+
+import tsoft_jax
+
+# The tasks and Brax backends (`experiments.envs` builds them).
+TASKS = ("swingup", "double_pendulum", "halfcheetah", "ant", "cartpole")
+BACKENDS = ("generalized", "positional", "spring", "mjx")
+# Chosen by measuring physics throughput and stability on the 2-core CPU
+# (benchmarks/bench_envs.py; table and reasoning in benchmarks/RESULTS.md): the fastest
+# backend at 40 envs whose rollouts stay bounded and show no spurious terminations (for the
+# PyBullet-faithful pendulums: of the backends that reproduce PyBullet's numbers).
+DEFAULT_BACKENDS: dict[str, str] = {
+  "swingup": "mjx",
+  "double_pendulum": "mjx",
+  "halfcheetah": "spring",
+  "ant": "spring",
+  "cartpole": "mjx",
+}
 
 # Table 1's episode budgets. The appendix's cart-pole budget is not stated in the paper;
 # 150 (the Swingup budget) is our choice.
@@ -47,7 +73,7 @@ class TaskConfig:
 
 @struct.dataclass
 class NetworkConfig:
-  """The value and policy networks (SPEC §2; the paper's N = 100, L = 5).
+  """The value and policy networks (docs/algorithm.md §2; the paper's N = 100, L = 5).
 
   Attributes:
     hidden_layers: L, blocks of Dense -> LayerNorm (no scale/bias) -> Swish.
@@ -66,7 +92,7 @@ class NetworkConfig:
 
 @struct.dataclass
 class OptimizerConfig:
-  """TLaProp: LaProp + t-momentum + d-AmsGrad (SPEC §5).
+  """TLaProp: LaProp + t-momentum + d-AmsGrad (docs/algorithm.md §5).
 
   Attributes:
     learning_rate: alpha (the paper: 3e-4).
@@ -86,7 +112,7 @@ class OptimizerConfig:
 
 @struct.dataclass
 class AgentConfig:
-  """The online actor-critic's hyper-parameters (Table 2, SPEC §4).
+  """The online actor-critic's hyper-parameters (Table 2, docs/algorithm.md §4).
 
   Attributes:
     gamma: discount factor.
@@ -95,7 +121,7 @@ class AgentConfig:
     ppo_epsilon: the policy regulariser's threshold.
     beta_de: the entropy regularisation gain.
     beta_td: the TD regularisation gain (on |delta|).
-    policy_regularizer: "ppo-rpe" (SPEC §4.4, a reconstruction) or "signed-clip"
+    policy_regularizer: "ppo-rpe" (docs/algorithm.md §4.4, a reconstruction) or "signed-clip"
       (the co-author's code).
   """
 
@@ -125,3 +151,99 @@ def validate_agent_config(config: AgentConfig) -> None:
       raise ValueError(f"{name} must be in [0, 1], got {value}")
   if isinstance(config.kappa, int | float) and (math.isnan(config.kappa) or config.kappa < 0):
     raise ValueError(f"kappa must be >= 0, got {config.kappa}")
+
+
+class AgentSpec(NamedTuple):
+  """Everything that differs between the agents of one compiled program, per agent.
+
+  A pytree whose leaves get a leading agent axis (`StudyConfig.agent_inputs`): the target
+  update (n, tau, nu) and the float hyper-parameters of the agent and the optimizer. The
+  static fields (`AgentConfig.policy_regularizer`) are shared by all agents.
+  """
+
+  method: tsoft_jax.TargetUpdateConfig
+  agent: AgentConfig
+  optimizer: OptimizerConfig
+
+
+# Episode-log columns kept per agent and episode (episode means of per-step values, except
+# the return and the length, which are sums).
+LOG_FIELDS = (
+  "return",
+  "length",
+  "value_rate_mean",
+  "value_rate_max",
+  "value_rate_min",
+  "policy_rate_mean",
+  "policy_rate_max",
+  "policy_rate_min",
+  "divergence",
+  "trace_decay",
+)
+SUMMED_LOG_FIELDS = ("return", "length")
+
+# A study's output folder.
+CONFIG_FILE = "config.json"
+CHECKPOINT_FILE = "checkpoint.msgpack"
+EPISODES_FILE = "episodes.csv"
+SCORES_FILE = "scores.csv"
+SUMMARY_FILE = "summary.md"
+FIGURE_FILES = ("learning_curves.png", "scores.png", "tau.png", "divergence.png")
+
+
+@dataclasses.dataclass(frozen=True)
+class StudyConfig:
+  """A whole study: one task, a grid of methods x seeds, and every part's settings.
+
+  Attributes:
+    task: the environment and its episode budget.
+    methods: names from `tsoft_jax.PRESETS` (none, hard, soft, t-soft).
+    seeds: trials per method; trial k is seeded with k.
+    network, agent, optimizer: the parts' settings (the paper's by default).
+    chunk_steps: env steps per compiled chunk (the host checkpoints between chunks).
+    test_episodes: episodes of the deterministic test policy per agent (the paper: 50).
+  """
+
+  task: TaskConfig = dataclasses.field(default_factory=TaskConfig)
+  methods: tuple[str, ...] = ("none", "hard", "soft", "t-soft")
+  seeds: int = 10
+  network: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)
+  agent: AgentConfig = dataclasses.field(default_factory=AgentConfig)
+  optimizer: OptimizerConfig = dataclasses.field(default_factory=OptimizerConfig)
+  chunk_steps: int = 5000
+  test_episodes: int = 50
+
+  def __post_init__(self):
+    for name in self.methods:
+      tsoft_jax.preset(name)  # raises ValueError listing the valid names
+    if not self.methods:
+      raise ValueError("at least one method is needed")
+    if len(set(self.methods)) != len(self.methods):
+      raise ValueError(f"methods repeat: {self.methods}")
+    for name in ("seeds", "chunk_steps", "test_episodes"):
+      if int(getattr(self, name)) < 1:
+        raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)}")
+    if self.task.episode_budget < 1:
+      raise ValueError(f"episodes must be a positive integer, got {self.task.episode_budget}")
+    validate_agent_config(self.agent)
+
+  @property
+  def grid(self) -> list[tuple[str, int]]:
+    """The agents, in order: (method, seed) for each method, seeds 0..seeds-1."""
+    return [(m, s) for m in self.methods for s in range(self.seeds)]
+
+  def agent_inputs(self) -> tuple[jax.Array, AgentSpec]:
+    """The traced per-agent inputs of `Trainer.init` / `run_chunk`: seeds and `AgentSpec`s.
+
+    Every agent gets this study's agent and optimizer values; to sweep one of them, replace
+    its leaf with a vector over the agents (see `AgentSpec`).
+    """
+    grid = self.grid
+    seeds = jnp.array([s for _, s in grid], jnp.int32)
+    per_agent = lambda x: jnp.full((len(grid),), x, jnp.float32)
+    spec = AgentSpec(
+      method=tsoft_jax.stack_configs([m for m, _ in grid]),
+      agent=jax.tree.map(per_agent, self.agent),
+      optimizer=jax.tree.map(per_agent, self.optimizer),
+    )
+    return seeds, spec

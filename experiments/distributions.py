@@ -1,4 +1,4 @@
-"""The policy distribution: a multivariate diagonal Student-t (SPEC §3).
+"""The policy distribution: a multivariate diagonal Student-t (docs/algorithm.md §3).
 
 One chi-square draw per sample (not per dimension): a = mu + sigma * x / sqrt(z / nu),
 x ~ N(0, I_d), z ~ chi2(nu). The distribution lives in an unbounded space; the
@@ -64,7 +64,7 @@ def entropy(dist: StudentTParams) -> jax.Array:
 
 
 def kl(p: StudentTParams, q: StudentTParams) -> jax.Array:
-  """KL(p || q), the normal-gamma approximation of the authors' code (SPEC §4.6).
+  """KL(p || q), the normal-gamma approximation of the authors' code (docs/algorithm.md §4.6).
 
   The Gaussian KL of the locations and scales plus the KL of the Gamma(nu/2, nu/2)
   mixing distributions; both are >= 0 and vanish for p = q:

@@ -8,9 +8,10 @@ observation of an episode is in `final_obs` (the learner bootstraps from it at
 truncation), while `obs` already holds the first observation of the next episode.
 
 Tasks (PyBullet originals -> Brax analogues):
-  swingup          InvertedPendulumSwingupBulletEnv: cart-pole swing-up built here on
-                   Brax's inverted_pendulum model (see `SwingUp`).
-  double_pendulum  InvertedDoublePendulumBulletEnv -> `inverted_double_pendulum`.
+  swingup          InvertedPendulumSwingupBulletEnv, rebuilt as PyBullet steps it on Brax's
+                   inverted_pendulum model (`SwingUp`).
+  double_pendulum  InvertedDoublePendulumBulletEnv, rebuilt as PyBullet steps it on Brax's
+                   inverted_double_pendulum model (`DoublePendulum`).
   halfcheetah      HalfCheetahBulletEnv -> `halfcheetah`.
   ant              AntBulletEnv -> `ant`.
   cartpole         CartPoleContinuousBulletEnv (appendix) -> `inverted_pendulum`.
@@ -19,81 +20,129 @@ Tasks (PyBullet originals -> Brax analogues):
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 from brax import envs as brax_envs
+from brax import math as brax_math
 from brax.envs import base as brax_base
-from brax.envs import inverted_pendulum
 from brax.io import mjcf
 from etils import epath
 from flax import struct
 
-BACKENDS = ("generalized", "positional", "spring", "mjx")
+from experiments.config import BACKENDS, DEFAULT_BACKENDS, TASKS
 
-# Chosen by measuring physics throughput and stability on the 2-core CPU
-# (benchmarks/bench_envs.py; table and reasoning in benchmarks/RESULTS.md): the fastest
-# backend at 40 envs whose rollouts stay bounded and show no spurious terminations.
-DEFAULT_BACKENDS: dict[str, str] = {
-  "swingup": "mjx",
-  "double_pendulum": "mjx",
-  "halfcheetah": "spring",
-  "ant": "spring",
-  "cartpole": "mjx",
-}
+__all__ = [
+  "BACKENDS",
+  "DEFAULT_BACKENDS",
+  "PYBULLET_BACKENDS",
+  "PYBULLET_DT",
+  "TASKS",
+  "DoublePendulum",
+  "EnvState",
+  "EpisodicEnv",
+  "SwingUp",
+  "make_env",
+]
+
+# PyBullet's pendulum scenes (pybullet_envs.gym_pendulum_envs): gravity 9.8, one physics
+# step of 0.0165 s per env step.
+PYBULLET_DT = 0.0165
+PYBULLET_GRAVITY = 9.8
 
 
-class SwingUp(inverted_pendulum.InvertedPendulum):
-  """Cart-pole swing-up on Brax's inverted_pendulum model.
+def _edit(xml: str, old: str, new: str, model: str) -> str:
+  if old not in xml:
+    raise RuntimeError(f"Brax's {model} changed; update the edit of {old!r}")
+  return xml.replace(old, new)
 
-  As PyBullet's InvertedPendulumSwingupBulletEnv: the pole starts hanging down
-  (angle pi, plus uniform noise of +-0.1 rad on the angle and +-0.1 m on the cart, and
-  +-0.01 on the velocities), the reward is cos(angle) every step (1 upright, -1 hanging),
-  there is no termination, and the observation is [x, x_dot, cos, sin, angle_dot].
 
-  Choices (documented in the README): the pole's hinge is unlimited (the model's
-  +-90 degree range would forbid hanging down); the cart keeps the model's slider
-  range of [-1, 1] m, so the rail's ends are joint limits of the physics backend and
-  the cart cannot leave the rail; the action in [-1, 1] is scaled to the motor's
-  control range [-3, 3] (gear 100), as in Brax's inverted_pendulum.
+# PyBullet's MJCF importer (pybullet 3.2.7, read with getDynamicsInfo / getJointInfo) keeps
+# the geoms' masses but gives the poles other inertias than MuJoCo computes from the capsules,
+# and ignores the joints' damping. The models are edited to PyBullet's values: explicit
+# <inertial> elements for the poles (which needs inertiafromgeom="auto") and no damping.
+_PYBULLET_DYNAMICS_EDITS = [
+  ('inertiafromgeom="true"', 'inertiafromgeom="auto"'),
+]
+
+
+def _pybullet_system(model: str, edits: list[tuple[str, str]], timestep: float):
+  """Brax's MJCF `model` with `edits`, PyBullet's gravity and the given physics step."""
+  path = epath.resource_path("brax") / f"envs/assets/{model}"
+  xml = path.read_text()
+  for old, new in edits:
+    xml = _edit(xml, old, new, model)
+  sys = mjcf.loads(xml, asset_path=path.parent)
+  return sys.tree_replace(
+    {"opt.timestep": timestep, "opt.gravity": jnp.array([0.0, 0.0, -PYBULLET_GRAVITY])}
+  )
+
+
+# The backends on which the rebuilt pendulums reproduce PyBullet's numbers at one physics step
+# of 0.0165 s (semi-implicit Euler, as PyBullet). Brax's spring and positional backends
+# integrate differently: at the same step they move the cart 15-75% less after ten pushes
+# (measured through make_env, 2026-12-13), so they are refused for these tasks.
+PYBULLET_BACKENDS = ("mjx", "generalized")
+
+
+def _check_pybullet_backend(task: str, backend: str) -> None:
+  if backend not in PYBULLET_BACKENDS:
+    raise ValueError(
+      f"{task} reproduces PyBullet's dynamics on the {' and '.join(PYBULLET_BACKENDS)} "
+      f"backends only, got {backend!r}"
+    )
+
+
+class SwingUp(brax_base.PipelineEnv):
+  """PyBullet's InvertedPendulumSwingupBulletEnv on Brax's inverted_pendulum model.
+
+  As PyBullet (`pybullet_envs`, `robot_pendula.InvertedPendulumSwingup`): the same MJCF
+  model (PyBullet's copy already has an unlimited hinge; Brax's is edited to match), gravity
+  9.8, a control period of 0.0165 s with one physics step, a force of 100 clip(a, -1, 1) N
+  on the slider, reset with the cart at rest at x = 0 and the pole hanging at
+  3.1415 + U(-0.1, 0.1) rad (PyBullet's constant) with zero velocities, reward cos(angle)
+  every step, no termination, observation [x, x_dot, cos, sin, angle_dot]. The slider keeps
+  the model's range [-1, 1] m as joint limits (the rail's ends), as in PyBullet.
   """
 
-  def __init__(self, backend: str = "generalized", **kwargs: Any):
-    path = epath.resource_path("brax") / "envs/assets/inverted_pendulum.xml"
-    xml = path.read_text()
-    hinge = '<joint axis="0 1 0" name="hinge" pos="0 0 0" range="-90 90" type="hinge"/>'
-    if hinge not in xml:
-      raise RuntimeError("Brax's inverted_pendulum.xml changed; update SwingUp's hinge edit")
-    xml = xml.replace(
-      hinge, '<joint axis="0 1 0" name="hinge" pos="0 0 0" limited="false" type="hinge"/>'
-    )
-    sys = mjcf.loads(xml, asset_path=path.parent)
-    # dt = 0.04 s on every backend. Brax's own inverted_pendulum steps the generalized
-    # backend at 0.02 s x 2, which blows up here once the free-spinning pole and the
-    # cart's hard rail limits meet at speed (benchmarks/bench_envs.py: 77% non-finite
-    # steps under random actions); 0.01 s x 4 stays finite.
-    timestep, n_frames = {"generalized": (0.01, 4), "mjx": (0.02, 2)}.get(backend, (0.005, 8))
-    sys = sys.tree_replace({"opt.timestep": timestep})
-    kwargs["n_frames"] = kwargs.get("n_frames", n_frames)
-    brax_base.PipelineEnv.__init__(self, sys=sys, backend=backend, **kwargs)
+  FORCE = 100.0  # N per unit action (the model's gear; ctrl = clip(a, -1, 1))
+
+  def __init__(self, backend: str = "mjx", **kwargs: Any):
+    edits = [
+      *_PYBULLET_DYNAMICS_EDITS,
+      ('<joint armature="0" damping="1" limited="true"/>', '<joint armature="0" limited="true"/>'),
+      (
+        '<geom fromto="0 0 0 0.001 0 0.6" name="cpole" size="0.049 0.3" type="capsule"/>',
+        '<inertial pos="0.0005 0 0.3" mass="5.0186" diaginertia="0.26639 0.26654 0.02665"/>'
+        '<geom fromto="0 0 0 0.001 0 0.6" name="cpole" size="0.049 0.3" type="capsule"/>',
+      ),
+      (
+        '<joint axis="0 1 0" name="hinge" pos="0 0 0" range="-90 90" type="hinge"/>',
+        '<joint axis="0 1 0" name="hinge" pos="0 0 0" limited="false" type="hinge"/>',
+      ),
+      (
+        '<motor ctrllimited="true" ctrlrange="-3 3" gear="100" joint="slider" name="slide"/>',
+        '<motor ctrllimited="true" ctrlrange="-1 1" gear="100" joint="slider" name="slide"/>',
+      ),
+    ]
+    _check_pybullet_backend("swingup", backend)
+    sys = _pybullet_system("inverted_pendulum.xml", edits, PYBULLET_DT)
+    super().__init__(sys=sys, backend=backend, n_frames=1, **kwargs)
 
   def reset(self, rng: jax.Array) -> brax_base.State:
-    rng_q, rng_qd = jax.random.split(rng)
-    noise = jax.random.uniform(rng_q, (2,), minval=-0.1, maxval=0.1)
-    q = jnp.array([0.0, math.pi]) + noise
-    qd = jax.random.uniform(rng_qd, (2,), minval=-0.01, maxval=0.01)
-    pipeline_state = self.pipeline_init(q, qd)
+    return self.reset_at(3.1415 + jax.random.uniform(rng, (1,), minval=-0.1, maxval=0.1))
+
+  def reset_at(self, angles: jax.Array) -> brax_base.State:
+    """The state with the cart at rest at x = 0 and the hinge at `angles` (shape (1,))."""
+    q = jnp.concatenate([jnp.zeros(1), jnp.asarray(angles, jnp.float32)])
+    pipeline_state = self.pipeline_init(q, jnp.zeros_like(q))
     obs = self._get_obs(pipeline_state)
     zero = jnp.zeros(())
     return brax_base.State(pipeline_state, obs, zero, zero, {}, {"time_out": zero})
 
   def step(self, state: brax_base.State, action: jax.Array) -> brax_base.State:
-    low = self.sys.actuator.ctrl_range[:, 0]
-    high = self.sys.actuator.ctrl_range[:, 1]
-    ctrl = (action + 1) * (high - low) * 0.5 + low
-    pipeline_state = self.pipeline_step(state.pipeline_state, ctrl)
+    pipeline_state = self.pipeline_step(state.pipeline_state, jnp.clip(action, -1.0, 1.0))
     obs = self._get_obs(pipeline_state)
     reward = jnp.cos(pipeline_state.q[1])
     return state.replace(pipeline_state=pipeline_state, obs=obs, reward=reward)
@@ -108,13 +157,108 @@ class SwingUp(inverted_pendulum.InvertedPendulum):
     return jnp.stack([x, x_dot, jnp.cos(angle), jnp.sin(angle), angle_dot])
 
 
+class DoublePendulum(brax_base.PipelineEnv):
+  """PyBullet's InvertedDoublePendulumBulletEnv on Brax's inverted_double_pendulum model.
+
+  As PyBullet (`robot_pendula.InvertedDoublePendulum`, `gym_pendulum_envs`): the same MJCF
+  model, gravity 9.8 (Brax's copy has 1e-5 sideways), a control period of 0.0165 s with one
+  physics step, a force of 200 clip(a, -1, 1) N on the slider, reset with the cart at rest
+  at x = 0 and both hinge angles U(-0.1, 0.1) rad with zero velocities. (x2, y2) is the
+  position of the second pole's centre of mass (PyBullet's link position: the middle of
+  that pole, so y2 + 0.3 is its tip's height). Observation [x, x_dot, x2, cos theta,
+  sin theta, theta_dot, cos gamma, sin gamma, gamma_dot]; reward
+  10 - 0.01 x2^2 - (y2 + 0.3 - 2)^2; the episode terminates when y2 + 0.3 <= 1.
+  """
+
+  FORCE = 200.0
+
+  def __init__(self, backend: str = "mjx", **kwargs: Any):
+    pole_inertia = '<inertial pos="0 0 0.3" mass="4.1987" diaginertia="0.21756 0.21756 0.02022"/>'
+    edits = [
+      *_PYBULLET_DYNAMICS_EDITS,
+      ('<joint damping="0.05"/>', "<joint/>"),
+      (
+        '<geom fromto="0 0 0 0 0 0.6" name="cpole" size="0.045 0.3" type="capsule"/>',
+        pole_inertia
+        + '<geom fromto="0 0 0 0 0 0.6" name="cpole" size="0.045 0.3" type="capsule"/>',
+      ),
+      (
+        '<geom fromto="0 0 0 0 0 0.6" name="cpole2"  size="0.045 0.3" type="capsule"/>',
+        pole_inertia
+        + '<geom fromto="0 0 0 0 0 0.6" name="cpole2"  size="0.045 0.3" type="capsule"/>',
+      ),
+      (
+        '<motor ctrllimited="true" ctrlrange="-1 1" gear="500" joint="slider" name="slide"/>',
+        '<motor ctrllimited="true" ctrlrange="-1 1" gear="200" joint="slider" name="slide"/>',
+      ),
+    ]
+    _check_pybullet_backend("double_pendulum", backend)
+    sys = _pybullet_system("inverted_double_pendulum.xml", edits, PYBULLET_DT)
+    super().__init__(sys=sys, backend=backend, n_frames=1, **kwargs)
+    # pole2's centre of mass in its own frame (the body's inertial frame).
+    self._pole2_com = jnp.asarray(self.sys.body_ipos[3])
+
+  def reset(self, rng: jax.Array) -> brax_base.State:
+    return self.reset_at(jax.random.uniform(rng, (2,), minval=-0.1, maxval=0.1))
+
+  def reset_at(self, angles: jax.Array) -> brax_base.State:
+    """The state with the cart at rest at x = 0 and the hinges at `angles` (shape (2,))."""
+    q = jnp.concatenate([jnp.zeros(1), jnp.asarray(angles, jnp.float32)])
+    pipeline_state = self.pipeline_init(q, jnp.zeros_like(q))
+    obs, _, _ = self._observe(pipeline_state)
+    zero = jnp.zeros(())
+    return brax_base.State(pipeline_state, obs, zero, zero, {}, {"time_out": zero})
+
+  def step(self, state: brax_base.State, action: jax.Array) -> brax_base.State:
+    pipeline_state = self.pipeline_step(state.pipeline_state, jnp.clip(action, -1.0, 1.0))
+    obs, x2, y2 = self._observe(pipeline_state)
+    reward = 10.0 - 0.01 * x2**2 - (y2 + 0.3 - 2.0) ** 2
+    done = (y2 + 0.3 <= 1.0).astype(jnp.float32)
+    return state.replace(pipeline_state=pipeline_state, obs=obs, reward=reward, done=done)
+
+  @property
+  def observation_size(self) -> int:
+    return 9
+
+  def pole2_position(self, pipeline_state) -> tuple[jax.Array, jax.Array]:
+    """(x2, y2): the world x and height of the second pole's centre of mass.
+
+    From the backend's link frame of pole2, which (like PyBullet's `getLinkState`, read
+    by `pole2.pose()`) is computed at the start of the physics step, before the joints
+    are integrated: one step behind the joint angles in the observation. PyBullet's
+    observation, reward and termination use it so; matching it reproduces PyBullet's
+    first observations to 1e-6 and its falls to a step (forward kinematics of the new
+    angles would end episodes 1-2 steps earlier than PyBullet).
+    """
+    frame_pos, frame_rot = pipeline_state.x.pos[2], pipeline_state.x.rot[2]
+    com = frame_pos + brax_math.rotate(self._pole2_com, frame_rot)
+    return com[0], com[2]
+
+  def _observe(self, pipeline_state):
+    x, theta, gamma = pipeline_state.q[0], pipeline_state.q[1], pipeline_state.q[2]
+    x_dot, theta_dot, gamma_dot = pipeline_state.qd[0], pipeline_state.qd[1], pipeline_state.qd[2]
+    x2, y2 = self.pole2_position(pipeline_state)
+    obs = jnp.stack(
+      [
+        x,
+        x_dot,
+        x2,
+        jnp.cos(theta),
+        jnp.sin(theta),
+        theta_dot,
+        jnp.cos(gamma),
+        jnp.sin(gamma),
+        gamma_dot,
+      ]
+    )
+    return obs, x2, y2
+
+
 _BRAX_NAMES = {
-  "double_pendulum": "inverted_double_pendulum",
   "halfcheetah": "halfcheetah",
   "ant": "ant",
   "cartpole": "inverted_pendulum",
 }
-TASKS = ("swingup", *_BRAX_NAMES)
 
 
 @struct.dataclass
@@ -170,7 +314,10 @@ class EpisodicEnv:
 
   def reset(self, key: jax.Array) -> EnvState:
     key, reset_key = jax.random.split(key)
-    physics = self.brax_env.reset(reset_key)
+    return self.from_physics(self.brax_env.reset(reset_key), key)
+
+  def from_physics(self, physics: brax_base.State, key: jax.Array) -> EnvState:
+    """An episode starting from a given Brax state (e.g. `brax_env.reset_at(angles)`)."""
     zero = jnp.zeros(())
     return EnvState(
       physics=physics,
@@ -232,6 +379,8 @@ def make_env(task: str, backend: str | None = None, episode_length: int = 1000) 
     raise ValueError(f"episode_length must be a positive integer, got {episode_length}")
   if task == "swingup":
     brax_env = SwingUp(backend=backend)
+  elif task == "double_pendulum":
+    brax_env = DoublePendulum(backend=backend)
   else:
     brax_env = brax_envs.get_environment(_BRAX_NAMES[task], backend=backend)
   return EpisodicEnv(task, backend, int(episode_length), brax_env)

@@ -1,4 +1,4 @@
-"""The value and policy networks of the paper (SPEC §2), in Flax linen.
+"""The value and policy networks of the paper (docs/algorithm.md §2), in Flax linen.
 
 Separate trunks, nothing shared: L blocks of Dense(N) -> LayerNorm (no learnable
 scale or bias) -> Swish. The value head is Dense(1); the policy heads give the

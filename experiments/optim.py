@@ -1,4 +1,4 @@
-"""TLaProp: LaProp + t-momentum + d-AmsGrad as an optax GradientTransformation (SPEC §5).
+"""TLaProp: LaProp + t-momentum + d-AmsGrad as an optax transformation (docs/algorithm.md §5).
 
 Per parameter leaf with gradient g, element count D and step t:
 
@@ -48,7 +48,7 @@ def tlaprop(
   k_dof: float | jax.Array = 1.0,
   amsgrad_decay: float | jax.Array = 0.99999,
 ) -> optax.GradientTransformation:
-  """LaProp with t-momentum and d-AmsGrad (the paper's optimizer, SPEC §5).
+  """LaProp with t-momentum and d-AmsGrad (the paper's optimizer, docs/algorithm.md §5).
 
   All hyper-parameters may be traced (e.g. vmapped learning rates).
 

@@ -17,7 +17,14 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.train import LOG_FIELDS, StudyConfig
+from experiments.config import (
+  EPISODES_FILE,
+  FIGURE_FILES,
+  LOG_FIELDS,
+  SCORES_FILE,
+  SUMMARY_FILE,
+  StudyConfig,
+)
 
 EPISODE_COLUMNS = ("task", "method", "seed", "episode", *LOG_FIELDS)
 
@@ -31,13 +38,13 @@ def write_results(
 ) -> None:
   """Writes episodes.csv and scores.csv from the final carry, then summary and figures."""
   task = config.task.task
-  with open(out_dir / "episodes.csv", "w", newline="") as f:
+  with open(out_dir / EPISODES_FILE, "w", newline="") as f:
     writer = csv.writer(f)
     writer.writerow(EPISODE_COLUMNS)
     for i, (method, seed) in enumerate(config.grid):
       for e in range(min(int(episodes[i]), log.shape[1])):
         writer.writerow([task, method, seed, e, *(f"{v:.6g}" for v in log[i, e])])
-  with open(out_dir / "scores.csv", "w", newline="") as f:
+  with open(out_dir / SCORES_FILE, "w", newline="") as f:
     writer = csv.writer(f)
     writer.writerow(["task", "method", "seed", "test_median", "test_returns"])
     for i, (method, seed) in enumerate(config.grid):
@@ -68,7 +75,7 @@ def mean_ci(values) -> tuple[float, float]:
 
 def scores_by_method(out_dir: Path) -> tuple[str, dict[str, np.ndarray], dict[str, np.ndarray]]:
   """Test scores per method, raw and normalised per task by the min and max over agents."""
-  rows = read_csv(out_dir / "scores.csv")
+  rows = read_csv(out_dir / SCORES_FILE)
   task = rows[0]["task"]
   raw = defaultdict(list)
   for row in rows:
@@ -101,7 +108,7 @@ def write_report(out_dir: Path) -> Path:
     lines.append(
       f"| {method} | {len(raw[method])} | {mean:.2f} | ±{half:.2f} | {n_mean:.3f} | ±{n_half:.3f} |"
     )
-  episodes = read_csv(out_dir / "episodes.csv")
+  episodes = read_csv(out_dir / EPISODES_FILE)
   if episodes:
     lines += ["", "Learning: mean return over the last 10% of each agent's episodes.", ""]
     lines += ["| method | mean final return | 95% CI |", "|---|---:|---:|"]
@@ -110,7 +117,7 @@ def write_report(out_dir: Path) -> Path:
       finals = [np.mean(c[-max(1, len(c) // 10) :]) for c in curves]
       mean, half = mean_ci(finals)
       lines.append(f"| {method} | {mean:.2f} | ±{half:.2f} |")
-  path = out_dir / "summary.md"
+  path = out_dir / SUMMARY_FILE
   path.write_text("\n".join(lines) + "\n")
   return path
 
@@ -166,7 +173,7 @@ def write_figures(out_dir: Path) -> list[Path]:
   import matplotlib.pyplot as plt
 
   out_dir = Path(out_dir)
-  rows = read_csv(out_dir / "episodes.csv")
+  rows = read_csv(out_dir / EPISODES_FILE)
   task, _, normalised = scores_by_method(out_dir)
   paths = []
 
@@ -179,7 +186,7 @@ def write_figures(out_dir: Path) -> list[Path]:
     xlabel="episode", ylabel="return", title=f"{task}: learning curves (mean, 95% CI{smoothed})"
   )
   ax.legend()
-  paths.append(_save(fig, out_dir / "learning_curves.png"))
+  paths.append(_save(fig, out_dir / FIGURE_FILES[0]))
 
   fig, ax = plt.subplots(figsize=(5, 4))
   methods = list(normalised)
@@ -189,7 +196,7 @@ def write_figures(out_dir: Path) -> list[Path]:
     ax.scatter(np.full(len(normalised[m]), i), normalised[m], color="k", s=10, zorder=3)
   ax.set(ylabel="normalised test score", title=f"{task}: test scores (mean, 95% CI)")
   ax.set_ylim(bottom=min(0.0, ax.get_ylim()[0]))
-  paths.append(_save(fig, out_dir / "scores.png"))
+  paths.append(_save(fig, out_dir / FIGURE_FILES[1]))
 
   # Methods with tau = 1 (none, hard) copy: their tau_i is 1 throughout and would squash
   # the scale on which t-soft's tau_i moves around tau; they are named in the title instead.
@@ -206,7 +213,7 @@ def write_figures(out_dir: Path) -> list[Path]:
     axes[0, 0].legend()
   note = f" ({', '.join(copying)}: tau_i = 1, not drawn)" if copying else ""
   fig.suptitle(f"{task}: update rates tau_i over learning (episode means){note}")
-  paths.append(_save(fig, out_dir / "tau.png"))
+  paths.append(_save(fig, out_dir / FIGURE_FILES[2]))
 
   fig, ax = plt.subplots(figsize=(6, 4))
   for method, curves in _curves(rows, "divergence").items():
@@ -218,7 +225,7 @@ def write_figures(out_dir: Path) -> list[Path]:
   )
   ax.ticklabel_format(axis="y", style="sci", scilimits=(-2, 3))
   ax.legend()
-  paths.append(_save(fig, out_dir / "divergence.png"))
+  paths.append(_save(fig, out_dir / FIGURE_FILES[3]))
   return paths
 
 

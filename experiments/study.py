@@ -26,12 +26,20 @@ import numpy as np
 from flax import serialization
 
 from experiments import results
-from experiments.config import AgentConfig, NetworkConfig, OptimizerConfig, TaskConfig
-from experiments.envs import DEFAULT_BACKENDS
-from experiments.train import AgentCarry, StudyConfig, make_train
+from experiments.config import (
+  CHECKPOINT_FILE,
+  CONFIG_FILE,
+  DEFAULT_BACKENDS,
+  AgentConfig,
+  NetworkConfig,
+  OptimizerConfig,
+  StudyConfig,
+  TaskConfig,
+)
+from experiments.train import AgentCarry, make_train
 
-CHECKPOINT = "checkpoint.msgpack"
-CONFIG = "config.json"
+CHECKPOINT = CHECKPOINT_FILE
+CONFIG = CONFIG_FILE
 
 
 class StudyMismatchError(ValueError):

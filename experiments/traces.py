@@ -1,4 +1,4 @@
-"""Adaptive, two time-scale eligibility traces (SPEC §4.6-4.7; Kobayashi, arXiv 2008.10040).
+"""Adaptive two time-scale eligibility traces (docs/algorithm.md §4.6-4.7; arXiv 2008.10040).
 
 Pure functions over pytrees. The decay of both traces adapts to how far the networks
 have moved from their targets: a divergence D_t accumulates in S, and the traces decay
@@ -40,7 +40,7 @@ def init_traces(params: chex.ArrayTree) -> TraceState:
 def trace_divergence(
   kl_policy: chex.Array, value: chex.Array, value_target: chex.Array
 ) -> chex.Array:
-  """D_t = relu(KL(pi_eta || pi_zeta)) + 1/2 (V_theta(s) - V_phi(s))^2 (SPEC §4.6)."""
+  """D_t = relu(KL(pi_eta || pi_zeta)) + 1/2 (V_theta(s) - V_phi(s))^2 (docs/algorithm.md §4.6)."""
   return jax.nn.relu(kl_policy) + 0.5 * jnp.square(value - value_target)
 
 

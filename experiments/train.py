@@ -2,101 +2,38 @@
 
 `make_train(config)` returns a `Trainer` whose functions are pure and jittable:
 
-  carry = trainer.init(seeds, methods)        # seeds: int32 (A,), methods: stacked (A,)
-  carry = trainer.run_chunk(carry, methods)   # `chunk_steps` env steps for all agents
-  carry = trainer.train(seeds, methods)       # init + the whole budget in one jit
+  seeds, specs = config.agent_inputs()        # int32 (A,), an AgentSpec with (A,) leaves
+  carry = trainer.init(seeds, specs)
+  carry = trainer.run_chunk(carry, specs)     # `chunk_steps` env steps for all agents
+  carry = trainer.train(seeds, specs)         # init + the whole budget in one jit
   returns = trainer.evaluate(carry, seeds)    # (A, test_episodes) test returns
 
-The four methods of the paper differ only in traced (n, tau, nu), so they share one
-program. Each agent learns for the task's episode budget; an agent that has finished
-stops learning and counting (its carry is frozen) while the others go on. Per agent
-and episode, fixed-size buffers in the carry keep the return, the length, the
-mean/max/min of tau_i over the leaves of the value and the policy target, the
-divergence |theta - phi| + |eta - zeta| and the trace decay d_t (episode means).
+The four methods of the paper differ only in traced (n, tau, nu), and the agents' float
+hyper-parameters are traced too (`AgentSpec`), so they all share one program. The step
+follows the authors' timing: the target outputs at s_{t+1} (the baseline of step t+1) and
+a_{t+1} are computed before step t's update and carried (`agent.look_ahead`).
+
+Each agent learns for the task's episode budget; an agent that has finished stops learning
+and counting (its carry is frozen) while the others go on. Per agent and episode, fixed-
+size buffers in the carry keep the return, the length, the mean/max/min of tau_i over the
+leaves of the value and the policy target, the divergence |theta - phi| + |eta - zeta| and
+the trace decay d_t (episode means).
 """
 
 from __future__ import annotations
 
-import dataclasses
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 from flax import struct
 
-import tsoft_jax
 from experiments import agent as agent_lib
 from experiments import distributions
-from experiments.config import (
-  AgentConfig,
-  NetworkConfig,
-  OptimizerConfig,
-  TaskConfig,
-  validate_agent_config,
-)
+from experiments.config import LOG_FIELDS, SUMMED_LOG_FIELDS, AgentSpec, StudyConfig
 from experiments.envs import EnvState, EpisodicEnv, make_env
 
-# Episode-log columns kept per agent and episode (episode means of per-step values).
-LOG_FIELDS = (
-  "return",
-  "length",
-  "value_rate_mean",
-  "value_rate_max",
-  "value_rate_min",
-  "policy_rate_mean",
-  "policy_rate_max",
-  "policy_rate_min",
-  "divergence",
-  "trace_decay",
-)
-
-
-@dataclasses.dataclass(frozen=True)
-class StudyConfig:
-  """A whole study: one task, a grid of methods x seeds, and every part's settings.
-
-  Attributes:
-    task: the environment and its episode budget.
-    methods: names from `tsoft_jax.PRESETS` (none, hard, soft, t-soft).
-    seeds: trials per method; trial k is seeded with k.
-    network, agent, optimizer: the parts' settings (the paper's by default).
-    chunk_steps: env steps per compiled chunk (the host checkpoints between chunks).
-    test_episodes: episodes of the deterministic test policy per agent (the paper: 50).
-  """
-
-  task: TaskConfig = dataclasses.field(default_factory=TaskConfig)
-  methods: tuple[str, ...] = ("none", "hard", "soft", "t-soft")
-  seeds: int = 10
-  network: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)
-  agent: AgentConfig = dataclasses.field(default_factory=AgentConfig)
-  optimizer: OptimizerConfig = dataclasses.field(default_factory=OptimizerConfig)
-  chunk_steps: int = 5000
-  test_episodes: int = 50
-
-  def __post_init__(self):
-    for name in self.methods:
-      tsoft_jax.preset(name)  # raises ValueError listing the valid names
-    if not self.methods:
-      raise ValueError("at least one method is needed")
-    if len(set(self.methods)) != len(self.methods):
-      raise ValueError(f"methods repeat: {self.methods}")
-    for name in ("seeds", "chunk_steps", "test_episodes"):
-      if int(getattr(self, name)) < 1:
-        raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)}")
-    if self.task.episode_budget < 1:
-      raise ValueError(f"episodes must be a positive integer, got {self.task.episode_budget}")
-    validate_agent_config(self.agent)
-
-  @property
-  def grid(self) -> list[tuple[str, int]]:
-    """The agents, in order: (method, seed) for each method, seeds 0..seeds-1."""
-    return [(m, s) for m in self.methods for s in range(self.seeds)]
-
-  def agent_inputs(self) -> tuple[jax.Array, tsoft_jax.TargetUpdateConfig]:
-    """The traced per-agent inputs of `Trainer.init`: seeds and stacked methods."""
-    grid = self.grid
-    seeds = jnp.array([s for _, s in grid], jnp.int32)
-    return seeds, tsoft_jax.stack_configs([m for m, _ in grid])
+__all__ = ["LOG_FIELDS", "AgentCarry", "StudyConfig", "Trainer", "make_train"]
 
 
 @struct.dataclass
@@ -105,6 +42,8 @@ class AgentCarry:
 
   agent: agent_lib.AgentState
   env: EnvState
+  action: jax.Array  # a_t for the current observation, sampled before the last update
+  baseline: agent_lib.Baseline  # the targets' outputs at the current observation, likewise
   key: jax.Array
   episodes: jax.Array  # episodes completed
   steps: jax.Array  # learning steps taken
@@ -123,21 +62,40 @@ class Trainer(NamedTuple):
   max_steps: int
 
 
+_FIELD = {name: i for i, name in enumerate(LOG_FIELDS)}
+_MEAN_FIELDS = jnp.array([name not in SUMMED_LOG_FIELDS for name in LOG_FIELDS])
+
+
+def log_row(values: dict[str, jax.Array]) -> jax.Array:
+  """One step's episode-log row, from a dict keyed by `LOG_FIELDS` (every name once)."""
+  if set(values) != set(LOG_FIELDS):
+    raise ValueError(f"log row needs exactly {LOG_FIELDS}, got {tuple(values)}")
+  return jnp.stack([jnp.asarray(values[name], jnp.float32) for name in LOG_FIELDS])
+
+
 def make_train(config: StudyConfig) -> Trainer:
   """Builds the study's pure functions (see the module docstring)."""
   env = make_env(config.task.task, config.task.backend, config.task.episode_length)
   networks = agent_lib.make_networks(env.action_size, config.network)
-  optimizer = agent_lib.make_optimizer(config.optimizer)
   budget = config.task.episode_budget
   n_fields = len(LOG_FIELDS)
   low, high = env.action_low, env.action_high
 
-  def init_one(seed: jax.Array, method: tsoft_jax.TargetUpdateConfig) -> AgentCarry:
+  def init_one(seed: jax.Array, spec: AgentSpec) -> AgentCarry:
     key = jax.random.PRNGKey(seed)
     key_net, key_env, key_run = jax.random.split(key, 3)
+    key_run, key_act = jax.random.split(key_run)
+    optimizer = agent_lib.make_optimizer(spec.optimizer)
+    agent = agent_lib.init_agent(
+      key_net, networks, optimizer, env.observation_size, spec.method.tau
+    )
+    env_state = env.reset(key_env)
+    first = agent_lib.baseline(networks, agent.target, env_state.obs)
     return AgentCarry(
-      agent=agent_lib.init_agent(key_net, networks, optimizer, env.observation_size, method.tau),
-      env=env.reset(key_env),
+      agent=agent,
+      env=env_state,
+      action=distributions.sample(key_act, first.policy),
+      baseline=first,
       key=key_run,
       episodes=jnp.zeros((), jnp.int32),
       steps=jnp.zeros((), jnp.int32),
@@ -145,44 +103,54 @@ def make_train(config: StudyConfig) -> Trainer:
       log=jnp.zeros((budget, n_fields)),
     )
 
-  def step_one(carry: AgentCarry, method: tsoft_jax.TargetUpdateConfig) -> AgentCarry:
+  def step_one(carry: AgentCarry, spec: AgentSpec) -> AgentCarry:
     # A finished agent is frozen: its networks, targets, counters, log and environment stop
     # changing. Its optimiser and trace buffers, never read again, are not masked: a select
     # over them would cost a pass over the whole state on every step.
     active = carry.episodes < budget
     key, key_act = jax.random.split(carry.key)
-    action = agent_lib.act(networks, carry.agent, carry.env.obs, key_act)
-    env_state = env.step(carry.env, distributions.to_env_action(action, low, high))
+    env_state = env.step(carry.env, distributions.to_env_action(carry.action, low, high))
     end = jnp.maximum(env_state.terminated, env_state.truncated)
+    # The authors' timing: the targets' outputs at s_{t+1} before this step's update.
+    ahead = agent_lib.look_ahead(
+      networks, carry.agent.target, env_state.final_obs, env_state.obs, key_act
+    )
     transition = agent_lib.Transition(
       obs=carry.env.obs,
-      action=action,
+      action=carry.action,
       reward=env_state.reward,
-      next_obs=env_state.final_obs,
+      next_value=ahead.next_value,
       terminated=env_state.terminated,
       episode_end=end,
     )
     agent_state, info = agent_lib.agent_step(
-      networks, optimizer, config.agent, method, carry.agent, transition, learning=active
+      networks,
+      agent_lib.make_optimizer(spec.optimizer),
+      spec.agent,
+      spec.method,
+      carry.agent,
+      transition,
+      carry.baseline,
+      learning=active,
     )
-    row = jnp.stack(
-      [
-        env_state.reward,
-        jnp.ones(()),
-        info.value_rate["rate_mean"],
-        info.value_rate["rate_max"],
-        info.value_rate["rate_min"],
-        info.policy_rate["rate_mean"],
-        info.policy_rate["rate_max"],
-        info.policy_rate["rate_min"],
-        info.divergence,
-        info.trace_decay,
-      ]
+    row = log_row(
+      {
+        "return": env_state.reward,
+        "length": jnp.ones(()),
+        "value_rate_mean": info.value_rate["rate_mean"],
+        "value_rate_max": info.value_rate["rate_max"],
+        "value_rate_min": info.value_rate["rate_min"],
+        "policy_rate_mean": info.policy_rate["rate_mean"],
+        "policy_rate_max": info.policy_rate["rate_max"],
+        "policy_rate_min": info.policy_rate["rate_min"],
+        "divergence": info.divergence,
+        "trace_decay": info.trace_decay,
+      }
     )
     current = carry.current + row
-    length = current[1]
+    length = current[_FIELD["length"]]
     # Episode means of the per-step diagnostics; the return and length stay sums.
-    finished = current.at[2:].set(current[2:] / length)
+    finished = jnp.where(_MEAN_FIELDS, current / length, current)
     write = (end > 0) & active
     index = jnp.minimum(carry.episodes, budget - 1)
     # Touch one row of the log, not all of it, on every step.
@@ -194,6 +162,8 @@ def make_train(config: StudyConfig) -> Trainer:
     return AgentCarry(
       agent=agent_state,
       env=keep(env_state, carry.env),
+      action=keep(ahead.action, carry.action),
+      baseline=keep(ahead.baseline, carry.baseline),
       key=keep(key, carry.key),
       episodes=carry.episodes + write.astype(jnp.int32),
       steps=carry.steps + active.astype(jnp.int32),
@@ -204,19 +174,19 @@ def make_train(config: StudyConfig) -> Trainer:
   init = jax.vmap(init_one)
   step_all = jax.vmap(step_one)
 
-  def scan_steps(carry: AgentCarry, methods, n_steps: int) -> AgentCarry:
+  def scan_steps(carry: AgentCarry, specs: AgentSpec, n_steps: int) -> AgentCarry:
     def body(c, _):
-      return step_all(c, methods), None
+      return step_all(c, specs), None
 
     return jax.lax.scan(body, carry, None, length=n_steps)[0]
 
   max_steps = budget * config.task.episode_length
 
-  def run_chunk(carry: AgentCarry, methods) -> AgentCarry:
-    return scan_steps(carry, methods, config.chunk_steps)
+  def run_chunk(carry: AgentCarry, specs: AgentSpec) -> AgentCarry:
+    return scan_steps(carry, specs, config.chunk_steps)
 
-  def train(seeds: jax.Array, methods) -> AgentCarry:
-    return scan_steps(init(seeds, methods), methods, max_steps)
+  def train(seeds: jax.Array, specs: AgentSpec) -> AgentCarry:
+    return scan_steps(init(seeds, specs), specs, max_steps)
 
   def evaluate_one(params: Any, seed: jax.Array) -> jax.Array:
     keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), 1_000_003),

@@ -18,6 +18,10 @@ NET = NetworkConfig(hidden_layers=1, hidden_units=4)
 OBS, ACT = 3, 2
 
 
+S0 = jnp.array([0.3, -0.2, 0.5])
+S1 = jnp.array([0.1, 0.0, -0.4])
+
+
 def setup(method="t-soft", perturb=0.05):
   networks = A.make_networks(ACT, NET)
   optimizer = A.make_optimizer(OptimizerConfig(learning_rate=1e-2))
@@ -29,32 +33,33 @@ def setup(method="t-soft", perturb=0.05):
   )
   tsoft = state.tsoft._replace(sigma2=jax.tree.map(lambda s: s * 0 + 1e-3, state.tsoft.sigma2))
   state = state.replace(target=noisy, tsoft=tsoft)
+  base = A.baseline(networks, state.target, S0)
   transition = A.Transition(
-    obs=jnp.array([0.3, -0.2, 0.5]),
+    obs=S0,
     action=jnp.array([0.4, -1.0]),
     reward=jnp.float32(0.7),
-    next_obs=jnp.array([0.1, 0.0, -0.4]),
+    next_value=networks.value.apply({"params": state.target["value"]}, S1),
     terminated=jnp.float32(0.0),
     episode_end=jnp.float32(0.0),
   )
-  return networks, optimizer, config, state, transition
+  return networks, optimizer, config, state, transition, base
 
 
-def reference_step(networks, agent_cfg, config, state, tr):
-  """SPEC §4 written out directly (independently of experiments.agent)."""
+def reference_step(networks, agent_cfg, config, state, obs, action, reward, terminated,
+                   base_pi, base_v, next_v, n_update=1):  # fmt: skip
+  """docs/algorithm.md §4 written out directly (independently of experiments.agent).
+
+  `base_pi`, `base_v` (the baseline at s_t) and `next_v` (the bootstrap at s_{t+1}) are
+  what the authors' loop computed with the target networks before this step's update.
+  """
   gamma, eps = agent_cfg.gamma, agent_cfg.ppo_epsilon
   v_fn = lambda p, s: networks.value.apply({"params": p}, s)
   pi_fn = lambda p, s: networks.policy.apply({"params": p}, s)
   theta, eta = state.params["value"], state.params["policy"]
-  phi, zeta = state.target["value"], state.target["policy"]
-  v = float(v_fn(theta, tr.obs))
-  delta0 = (
-    (1 - gamma) * float(tr.reward)
-    + gamma * (1 - float(tr.terminated)) * float(v_fn(phi, tr.next_obs))
-    - v
-  )
-  logp = float(D.log_prob(pi_fn(eta, tr.obs), tr.action))
-  logp_target = float(D.log_prob(pi_fn(zeta, tr.obs), tr.action))
+  v = float(v_fn(theta, obs))
+  delta0 = (1 - gamma) * float(reward) + gamma * (1 - float(terminated)) * float(next_v) - v
+  logp = float(D.log_prob(pi_fn(eta, obs), action))
+  logp_target = float(D.log_prob(base_pi, action))
   delta = delta0 - agent_cfg.beta_td * abs(delta0) - (1 - gamma) * agent_cfg.beta_de * logp
   rho = math.exp(logp - logp_target)
   s = 1.0 if delta >= 0 else -1.0
@@ -62,13 +67,13 @@ def reference_step(networks, agent_cfg, config, state, tr):
   r = 2 * rho / (1 + rho)
   w_pi = rho * (1 - (r - 1) * (3 - r) / (s * eps * (2 - s * eps)))
   g = {
-    "value": jax.tree.map(lambda x: -w_v * x, jax.grad(v_fn)(theta, tr.obs)),
+    "value": jax.tree.map(lambda x: -w_v * x, jax.grad(v_fn)(theta, obs)),
     "policy": jax.tree.map(
-      lambda x: -w_pi * x, jax.grad(lambda p: D.log_prob(pi_fn(p, tr.obs), tr.action))(eta)
+      lambda x: -w_pi * x, jax.grad(lambda p: D.log_prob(pi_fn(p, obs), action))(eta)
     ),
   }
-  kl = float(D.kl(pi_fn(eta, tr.obs), pi_fn(zeta, tr.obs)))
-  div = max(kl, 0.0) + 0.5 * (v - float(v_fn(phi, tr.obs))) ** 2
+  kl = float(D.kl(pi_fn(eta, obs), base_pi))
+  div = max(kl, 0.0) + 0.5 * (v - float(base_v)) ** 2
   big_s = float(state.traces.divergence_sum) + div
   d = math.exp(-agent_cfg.kappa * big_s)
   e = jax.tree.map(
@@ -77,23 +82,28 @@ def reference_step(networks, agent_cfg, config, state, tr):
   r_dec = jax.tree.map(lambda r0: gamma * agent_cfg.lambda2 * d * r0, state.traces.replacing)
   r_new = jax.tree.map(lambda ei, ri: jnp.where((ei - ri) * jnp.sign(ei) >= 0, ei, ri), e, r_dec)
   opt = tlaprop(1e-2)
-  updates, _ = opt.update(jax.tree.map(lambda x: delta * x, r_new), state.opt_state)
+  updates, opt_state = opt.update(jax.tree.map(lambda x: delta * x, r_new), state.opt_state)
   params = jax.tree.map(lambda p, u: p + u, state.params, updates)
-  target, _ = tsoft_jax.tsoft_periodic_update(
-    params, state.target, state.tsoft, 1, config.period, config.tau, config.nu
+  target, tsoft = tsoft_jax.tsoft_periodic_update(
+    params, state.target, state.tsoft, n_update, config.period, config.tau, config.nu
   )
-  return {"delta": delta, "decay": d, "e": e, "r": r_new, "params": params, "target": target}
+  return {
+    "delta": delta, "decay": d, "rho": rho, "e": e, "r": r_new, "params": params,
+    "target": target, "tsoft": tsoft, "opt_state": opt_state, "S": d * big_s,
+  }  # fmt: skip
 
 
 @pytest.mark.parametrize("method", ["t-soft", "hard"])
 def test_one_step_matches_the_reference(method):
-  networks, optimizer, config, state, tr = setup(method)
+  networks, optimizer, config, state, tr, base = setup(method)
   agent_cfg = AgentConfig()
-  new, info = jax.jit(lambda s, t: A.agent_step(networks, optimizer, agent_cfg, config, s, t))(
-    state, tr
-  )
-  ref = reference_step(networks, agent_cfg, config, state, tr)
+  new, info = jax.jit(
+    lambda s, t, b: A.agent_step(networks, optimizer, agent_cfg, config, s, t, b)
+  )(state, tr, base)
+  ref = reference_step(networks, agent_cfg, config, state, tr.obs, tr.action, tr.reward,
+                       tr.terminated, base.policy, base.value, tr.next_value)  # fmt: skip
   np.testing.assert_allclose(info.td_error, ref["delta"], rtol=1e-5)
+  np.testing.assert_allclose(info.ratio, ref["rho"], rtol=1e-5)
   np.testing.assert_allclose(info.trace_decay, ref["decay"], rtol=1e-5)
   chex.assert_trees_all_close(new.traces.accumulating, ref["e"], rtol=1e-4, atol=1e-7)
   chex.assert_trees_all_close(new.traces.replacing, ref["r"], rtol=1e-4, atol=1e-7)
@@ -104,6 +114,94 @@ def test_one_step_matches_the_reference(method):
   assert not np.allclose(jax.tree.leaves(new.params)[0], jax.tree.leaves(state.params)[0])
   if method == "hard":
     chex.assert_trees_all_equal(new.target, state.target)
+
+
+def authors_loop(networks, agent_cfg, config, state, observations, actions_noise, rewards):
+  """The authors' training loop (kbys-t/test_et, test.py), written out with the reference step:
+
+    a_0, base_0 = target(s_0)
+    loop t: s_{t+1}, r_t = env(a_t)
+            a_{t+1}, base_{t+1} = target(s_{t+1})       # before this step's update
+            update with (base_t, bootstrap V_target(s_{t+1}))
+  Returns the per-step (rho, d_t) and the final online parameters.
+  """
+  v_fn = lambda p, s: networks.value.apply({"params": p}, s)
+  pi_fn = lambda p, s: networks.policy.apply({"params": p}, s)
+  base_pi = pi_fn(state.target["policy"], observations[0])
+  base_v = v_fn(state.target["value"], observations[0])
+  action = base_pi.loc + actions_noise[0]
+  rhos, decays = [], []
+  for t in range(len(rewards)):
+    s_t, s_next = observations[t], observations[t + 1]
+    next_pi, next_v = pi_fn(state.target["policy"], s_next), v_fn(state.target["value"], s_next)
+    ref = reference_step(networks, agent_cfg, config, state, s_t, action, rewards[t], 0.0,
+                         base_pi, base_v, next_v, n_update=t + 1)  # fmt: skip
+    rhos.append(ref["rho"])
+    decays.append(ref["decay"])
+    traces = state.traces._replace(
+      accumulating=ref["e"], replacing=ref["r"], divergence_sum=jnp.float32(ref["S"])
+    )
+    state = state.replace(
+      params=ref["params"],
+      target=ref["target"],
+      tsoft=ref["tsoft"],
+      opt_state=ref["opt_state"],
+      traces=traces,
+      updates=state.updates + 1,
+    )
+    base_pi, base_v = next_pi, next_v
+    action = next_pi.loc + actions_noise[t + 1]
+  return np.array(rhos), np.array(decays), state
+
+
+@pytest.mark.parametrize("method", ["none", "t-soft"])
+def test_lagged_baseline_in_the_authors_order(method):
+  """A random transition sequence through look_ahead + agent_step, against the authors' loop.
+
+  With `none` the baseline is the previous update's network: rho != 1 and d_t < 1.
+  """
+  networks, optimizer, config, state, _, _ = setup(method, perturb=0.0)  # target = online
+  agent_cfg = AgentConfig()
+  steps = 5
+  key = jax.random.PRNGKey(7)
+  observations = jax.random.normal(key, (steps + 1, OBS))
+  noise = 0.3 * jax.random.normal(jax.random.fold_in(key, 1), (steps + 1, ACT))
+  rewards = jax.random.normal(jax.random.fold_in(key, 2), (steps,))
+  ref_rho, ref_decay, ref_state = authors_loop(networks, agent_cfg, config, state, observations,
+                                               noise, rewards)  # fmt: skip
+
+  step = jax.jit(lambda s, t, b: A.agent_step(networks, optimizer, agent_cfg, config, s, t, b))
+  look = jax.jit(lambda tgt, o: A.look_ahead(networks, tgt, o, o, jax.random.PRNGKey(0)))
+  base = A.baseline(networks, state.target, observations[0])
+  action = base.policy.loc + noise[0]
+  rhos, decays = [], []
+  for t in range(steps):
+    ahead = look(state.target, observations[t + 1])  # before this step's update
+    tr = A.Transition(observations[t], action, rewards[t], ahead.next_value, jnp.float32(0.0),
+                      jnp.float32(0.0))  # fmt: skip
+    state, info = step(state, tr, base)
+    rhos.append(float(info.ratio))
+    decays.append(float(info.trace_decay))
+    base, action = ahead.baseline, ahead.baseline.policy.loc + noise[t + 1]
+  np.testing.assert_allclose(rhos, ref_rho, rtol=1e-4)
+  np.testing.assert_allclose(decays, ref_decay, rtol=1e-4)
+  chex.assert_trees_all_close(state.params, ref_state.params, rtol=1e-4, atol=1e-6)
+  # The first step's baseline is the initial target (= the online net); every later one lags.
+  assert abs(rhos[0] - 1.0) < 1e-5
+  assert all(abs(r - 1.0) > 1e-4 for r in rhos[1:]), rhos
+  assert all(d < 1.0 for d in decays[1:]), decays
+
+
+def test_look_ahead_bootstraps_at_the_true_last_state_and_acts_at_the_new_first():
+  networks, _, _, state, _, _ = setup()
+  last, first = jnp.array([1.0, 2.0, 3.0]), jnp.array([-0.5, 0.0, 0.5])
+  ahead = A.look_ahead(networks, state.target, last, first, jax.random.PRNGKey(3))
+  v = lambda s: float(networks.value.apply({"params": state.target["value"]}, s))
+  np.testing.assert_allclose(ahead.next_value, v(last), rtol=1e-6)
+  np.testing.assert_allclose(ahead.baseline.value, v(first), rtol=1e-6)
+  expected = networks.policy.apply({"params": state.target["policy"]}, first)
+  chex.assert_trees_all_close(ahead.baseline.policy, expected, rtol=1e-6)
+  chex.assert_trees_all_close(ahead.action, D.sample(jax.random.PRNGKey(3), expected))
 
 
 def test_importance_weights_on_crafted_values():
@@ -126,15 +224,15 @@ def test_importance_weights_on_crafted_values():
 
 
 def test_truncation_bootstraps_and_termination_does_not():
-  networks, optimizer, config, state, tr = setup()
+  networks, optimizer, config, state, tr, base = setup()
   agent_cfg = AgentConfig(beta_td=0.0, beta_de=0.0)  # delta = delta0
-  step = jax.jit(lambda s, t: A.agent_step(networks, optimizer, agent_cfg, config, s, t))
+  step = jax.jit(lambda s, t, b: A.agent_step(networks, optimizer, agent_cfg, config, s, t, b))
   v = float(networks.value.apply({"params": state.params["value"]}, tr.obs))
-  v_next = float(networks.value.apply({"params": state.target["value"]}, tr.next_obs))
+  v_next = float(tr.next_value)
   truncated = tr._replace(episode_end=jnp.float32(1.0))
   terminated = tr._replace(terminated=jnp.float32(1.0), episode_end=jnp.float32(1.0))
-  _, info_trunc = step(state, truncated)
-  new_term, info_term = step(state, terminated)
+  _, info_trunc = step(state, truncated, base)
+  new_term, info_term = step(state, terminated, base)
   np.testing.assert_allclose(info_trunc.td_error, 0.01 * 0.7 + 0.99 * v_next - v, rtol=1e-5)
   np.testing.assert_allclose(info_term.td_error, 0.01 * 0.7 - v, rtol=1e-5)
   # Either way the episode ended: the traces and S start the next episode at zero.

@@ -33,7 +33,7 @@ def test_swingup_starts_hanging_down_and_rewards_cos_theta():
   states = reset(jax.random.split(jax.random.PRNGKey(0), 8))
   x, _, cos, sin, _ = states.obs.T
   assert bool(jnp.all(cos < -0.99))  # hanging down, small perturbation
-  assert bool(jnp.all(jnp.abs(x) <= 0.1))
+  np.testing.assert_array_equal(x, 0.0)  # PyBullet: the cart starts at rest at x = 0
   np.testing.assert_allclose(cos**2 + sin**2, 1.0, rtol=1e-5)
   states = step(states, jnp.zeros((8, 1)))
   angle = states.physics.pipeline_state.q[:, 1]
@@ -55,10 +55,10 @@ def test_truncation_keeps_the_true_last_observation_and_resets():
   assert bool(jnp.all(states.truncated == 1)) and bool(jnp.all(states.terminated == 0))
   assert bool(jnp.all(states.episode_step == 0))
   # final_obs is where the pushed cart got to; obs is a fresh hanging start.
-  assert bool(jnp.all(states.final_obs[:, 0] > 0.2))
-  assert bool(jnp.all(jnp.abs(states.obs[:, 0]) <= 0.1)) and bool(jnp.all(states.obs[:, 2] < -0.99))
-  # Each env got its own fresh random start.
-  assert len(np.unique(np.asarray(states.obs[:, 0]))) == 4
+  assert bool(jnp.all(states.final_obs[:, 0] > 0.02))
+  assert bool(jnp.all(states.obs[:, 0] == 0)) and bool(jnp.all(states.obs[:, 2] < -0.99))
+  # Each env got its own fresh random start (the hanging angle).
+  assert len(np.unique(np.asarray(states.obs[:, 3]))) == 4
   states = step(states, push)
   assert bool(jnp.all(states.truncated == 0)) and bool(jnp.all(states.episode_step == 1))
 

@@ -1,4 +1,4 @@
-"""The value and policy networks (SPEC §2)."""
+"""The value and policy networks (docs/algorithm.md §2)."""
 
 import jax
 import jax.numpy as jnp

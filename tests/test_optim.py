@@ -1,4 +1,4 @@
-"""TLaProp against a plain NumPy transcription of SPEC §5."""
+"""TLaProp against a plain NumPy transcription of docs/algorithm.md §5."""
 
 import math
 
@@ -13,7 +13,7 @@ from experiments.optim import tlaprop
 
 
 def numpy_tlaprop(grads_seq, lr, b1=0.9, b2=0.999, eps=1e-8, k_dof=1.0, decay=0.99999):
-  """SPEC §5 line by line, for one leaf; returns the parameter trajectory from 0."""
+  """docs/algorithm.md §5 line by line, for one leaf; returns the parameter trajectory from 0."""
   theta = np.zeros_like(grads_seq[0], dtype=np.float64)
   m = np.zeros_like(theta)
   v = np.zeros_like(theta)

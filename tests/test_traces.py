@@ -1,4 +1,4 @@
-"""Adaptive two time-scale eligibility traces (SPEC §4.6-4.7)."""
+"""Adaptive two time-scale eligibility traces (docs/algorithm.md §4.6-4.7)."""
 
 import math
 

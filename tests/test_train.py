@@ -125,3 +125,88 @@ def test_returns_clearly_improve_over_a_random_policy():
   )
   early = float(np.mean(np.asarray(carry.log[0, :20, LOG_FIELDS.index("return")])))
   assert trained > 3 * random and trained > 3 * early, (trained, random, early)
+
+
+def test_none_learns_against_a_lagged_baseline():
+  """With `none` the carried baseline is the previous update's network: d_t < 1."""
+  config, _trainer, init, run_chunk = cartpole_trainer()
+  seeds, specs = config.agent_inputs()
+  carry = init(seeds, specs)
+  for _ in range(3):
+    carry = run_chunk(carry, specs)
+  finished = np.asarray(carry.episodes)
+  decay = np.asarray(carry.log[..., LOG_FIELDS.index("trace_decay")])
+  for agent in (0, 1):  # the two `none` agents
+    assert config.grid[agent][0] == "none" and finished[agent] >= 1
+    # d_t = exp(-kappa S) < 1 needs D_t > 0: a baseline that is not the network itself (it
+    # would be exactly 1 with the baseline evaluated after the copy).
+    assert np.all(decay[agent, : finished[agent]] < 1.0), decay[agent]
+
+
+def test_agent_hyperparameters_are_traced_per_agent():
+  """A sweep over beta_TD and the learning rate runs in the same compiled program."""
+  config, trainer, init, _run_chunk = cartpole_trainer()
+  seeds, specs = config.agent_inputs()
+  learning_rates = jnp.array([3e-4, 3e-4, 1e-2, 3e-4])
+  beta_td = jnp.array([0.01, 0.5, 0.01, 0.01])
+  swept = specs._replace(
+    agent=specs.agent.replace(beta_td=beta_td),
+    optimizer=specs.optimizer.replace(learning_rate=learning_rates),
+  )
+  compiled = jax.jit(trainer.run_chunk)
+  start, swept_start = init(seeds, specs), init(seeds, swept)
+  # One program for both: the same compiled text, with the values as inputs.
+  assert compiled.lower(start, specs).as_text() == compiled.lower(swept_start, swept).as_text()
+  default_run = compiled(start, specs)
+  swept_run = compiled(swept_start, swept)
+  changed = [
+    not np.allclose(jax.tree.leaves(swept_run.agent.params)[0][i],
+                    jax.tree.leaves(default_run.agent.params)[0][i])
+    for i in range(4)
+  ]  # fmt: skip
+  assert changed == [False, True, True, False]
+  # The swept agent 2 equals a study configured with that learning rate.
+  other = StudyConfig(
+    task=config.task,
+    methods=config.methods,
+    seeds=config.seeds,
+    network=config.network,
+    optimizer=OptimizerConfig(learning_rate=1e-2),
+    chunk_steps=config.chunk_steps,
+    test_episodes=config.test_episodes,
+  )
+  other_trainer = make_train(other)
+  other_seeds, other_specs = other.agent_inputs()
+  reference = jax.jit(other_trainer.run_chunk)(
+    jax.jit(other_trainer.init)(other_seeds, other_specs), other_specs
+  )
+  chex.assert_trees_all_close(
+    jax.tree.map(lambda x: x[2], swept_run.agent.params),
+    jax.tree.map(lambda x: x[2], reference.agent.params),
+    rtol=1e-5,
+    atol=1e-7,
+  )
+
+
+def test_log_row_is_built_by_name():
+  from experiments.train import log_row
+
+  values = {name: float(i) for i, name in enumerate(LOG_FIELDS)}
+  row = log_row(values)
+  assert row[LOG_FIELDS.index("divergence")] == LOG_FIELDS.index("divergence")
+  with pytest.raises(ValueError, match="log row"):
+    log_row({"return": 1.0})
+
+
+def test_plot_and_report_import_no_physics_engine():
+  import subprocess
+  import sys
+
+  code = (
+    "import sys, experiments.__main__ as cli, experiments.results, experiments.config;"
+    "cli.build_parser();"
+    "bad = [m for m in ('brax', 'mujoco', 'experiments.envs') if m in sys.modules];"
+    "print(bad); sys.exit(1 if bad else 0)"
+  )
+  out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+  assert out.returncode == 0, out.stdout + out.stderr
