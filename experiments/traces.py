@@ -32,9 +32,9 @@ class TraceState(NamedTuple):
 
 
 def init_traces(params: chex.ArrayTree) -> TraceState:
-  """Zero traces shaped like `params`, and S = 0."""
-  zeros = jax.tree.map(lambda p: jnp.zeros_like(p, dtype=jnp.float32), params)
-  return TraceState(zeros, zeros, jnp.zeros((), jnp.float32))
+  """Zero traces shaped like `params`, and S = 0 (e and r in buffers of their own)."""
+  zeros = lambda: jax.tree.map(lambda p: jnp.zeros_like(p, dtype=jnp.float32), params)
+  return TraceState(zeros(), zeros(), jnp.zeros((), jnp.float32))
 
 
 def trace_divergence(

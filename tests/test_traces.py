@@ -2,6 +2,7 @@
 
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -59,3 +60,9 @@ def test_divergence_and_reset():
   cleared = T.reset_traces(state, jnp.bool_(True))
   for leaf in (cleared.accumulating["w"], cleared.replacing["w"], cleared.divergence_sum):
     np.testing.assert_array_equal(leaf, 0.0)
+
+
+def test_fresh_traces_do_not_share_buffers():
+  state = T.init_traces({"w": jnp.ones((2, 2)), "b": jnp.ones(2)})
+  ids = [x.unsafe_buffer_pointer() for x in jax.tree.leaves(state)]
+  assert len(ids) == len(set(ids))
