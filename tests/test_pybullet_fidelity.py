@@ -103,23 +103,30 @@ DOUBLE_PYBULLET = [
 ]
 
 
+BATCH = 8  # every test steps 8 environments: one compiled reset and step per task
+
+
 @functools.cache
 def task(name, backend="mjx"):
   env = make_env(name, backend=backend)
-  return env, jax.jit(jax.vmap(env.step))
+
+  def start_at(angles, keys):
+    return jax.vmap(env.from_physics)(jax.vmap(env.brax_env.reset_at)(angles), keys)
+
+  return env, jax.jit(jax.vmap(env.step)), jax.jit(jax.vmap(env.reset)), jax.jit(start_at)
 
 
-def start_at(env, angles):
-  """Episodes starting at PyBullet's reset angles (one per row), through the public API."""
-  physics = jax.vmap(env.brax_env.reset_at)(jnp.asarray(angles, jnp.float32))
+def start_at(name, angles, backend="mjx"):
+  """Episodes starting at given reset angles (one per row), through the public API."""
+  _, _, _, start = task(name, backend)
   keys = jax.random.split(jax.random.PRNGKey(0), len(angles))
-  return jax.vmap(env.from_physics)(physics, keys)
+  return start(jnp.asarray(angles, jnp.float32), keys)
 
 
 def push_test(name, angles, backend="mjx"):
   """Velocity change after one step of a = +1 and cart travel after ten."""
-  env, step = task(name, backend)
-  states = start_at(env, angles)
+  _, step, _, _ = task(name, backend)
+  states = start_at(name, angles, backend)
   push = jnp.ones((len(angles), 1))
   after_one = step(states, push)
   states = after_one
@@ -137,13 +144,13 @@ def test_swingup_push_matches_pybullet(backend):
 
 
 def test_double_pendulum_push_and_fall_match_pybullet():
-  env, step = task("double_pendulum")
+  _, step, _, _ = task("double_pendulum")
   angles = [r[0] for r in DOUBLE_PYBULLET]
   dv, travel = push_test("double_pendulum", angles)
   np.testing.assert_allclose(dv, [r[1] for r in DOUBLE_PYBULLET], rtol=5e-3)
   np.testing.assert_allclose(travel, [r[2] for r in DOUBLE_PYBULLET], rtol=1e-2)
 
-  states = start_at(env, angles)
+  states = start_at("double_pendulum", angles)
   zero = jnp.zeros((len(angles), 1))
   states = step(states, zero)
   np.testing.assert_allclose(states.final_obs, [r[5] for r in DOUBLE_PYBULLET], atol=1e-5)
@@ -162,9 +169,9 @@ def test_double_pendulum_push_and_fall_match_pybullet():
 
 @pytest.mark.parametrize("name", ["swingup", "double_pendulum"])
 def test_pybullet_reset_period_and_force(name):
-  env, step = task(name)
+  env, step, reset, _ = task(name)
   assert float(env.brax_env.dt) == pytest.approx(PYBULLET_DT)
-  states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 64))
+  states = reset(jax.random.split(jax.random.PRNGKey(0), BATCH))
   q, qd = states.physics.pipeline_state.q, states.physics.pipeline_state.qd
   np.testing.assert_array_equal(q[:, 0], 0.0)  # the cart at rest at x = 0
   np.testing.assert_array_equal(qd, 0.0)  # every velocity zero
@@ -172,15 +179,15 @@ def test_pybullet_reset_period_and_force(name):
   assert bool(jnp.all(jnp.abs(q[:, 1:] - offset) <= 0.1 + 1e-6))
   assert float(jnp.std(q[:, 1:])) > 0.03  # and really random
   # The force saturates at |a| = 1 (100 N swing-up, 200 N double): a = 5 moves like a = 1.
-  big = step(states, jnp.full((64, 1), 5.0))
-  one = step(states, jnp.ones((64, 1)))
+  big = step(states, jnp.full((BATCH, 1), 5.0))
+  one = step(states, jnp.ones((BATCH, 1)))
   np.testing.assert_allclose(big.obs, one.obs, rtol=1e-6)
 
 
 def test_swingup_observation_reward_never_done():
-  env, step = task("swingup")
+  env, step, reset, _ = task("swingup")
   assert env.observation_size == 5
-  states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(1), 8))
+  states = reset(jax.random.split(jax.random.PRNGKey(1), BATCH))
   for _ in range(50):
     states = step(states, jnp.full((8, 1), -1.0))
     q, qd = states.physics.pipeline_state.q, states.physics.pipeline_state.qd
@@ -197,9 +204,9 @@ def y2_from_obs(obs):
 
 
 def test_double_pendulum_observation_reward_termination():
-  env, step = task("double_pendulum")
+  env, step, reset, _ = task("double_pendulum")
   assert env.observation_size == 9
-  states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(2), 8))
+  states = reset(jax.random.split(jax.random.PRNGKey(2), BATCH))
   for _ in range(30):
     before = states
     states = step(states, jnp.full((8, 1), 0.3))
@@ -219,18 +226,21 @@ def test_double_pendulum_observation_reward_termination():
     np.testing.assert_allclose(obs, expected, atol=2e-5)
     reward = 10 - 0.01 * x2**2 - (y2 + 0.3 - 2) ** 2
     np.testing.assert_allclose(np.asarray(states.reward)[live], reward, rtol=1e-5)
-  # Termination exactly when the tip drops to 1 m.
-  start = env.brax_env.reset_at(jnp.array([0.3, 0.3]))
-  state = env.from_physics(start, jax.random.PRNGKey(0))
-  step_one = jax.jit(env.step)
-  heights = []
+  # Termination exactly when the tip drops to 1 m (from several tilted starts).
+  angles = jnp.stack([jnp.linspace(0.1, 0.4, BATCH), jnp.linspace(0.3, -0.2, BATCH)], 1)
+  states = start_at("double_pendulum", angles)
+  heights, ended = [], np.zeros(BATCH, bool)
   for _ in range(200):
-    heights.append(float(y2_from_obs(state.obs)) + 0.3)  # the tip at the step's start
-    state = step_one(state, jnp.zeros(1))
-    if float(state.terminated):
+    heights.append(np.asarray(y2_from_obs(states.obs)) + 0.3)  # the tip at the step's start
+    states = step(states, jnp.zeros((BATCH, 1)))
+    done = np.asarray(states.terminated) > 0
+    for i in np.flatnonzero(done & ~ended):  # its first termination
+      tips = np.array(heights)[:, i]
+      assert tips[-1] <= 1.0 and np.all(tips[:-1] > 1.0), tips
+    ended |= done
+    if ended.all():
       break
-  assert float(state.terminated) == 1.0 and heights[-1] <= 1.0
-  assert all(h > 1.0 for h in heights[:-1])
+  assert ended.all()
 
 
 def test_spring_and_positional_are_refused_for_the_pybullet_pendulums():
