@@ -131,10 +131,6 @@ def timed_donated(fn, online, carry, reps: int) -> float:
   return float(np.median(times))
 
 
-def packed_soft_update(online, target):
-  return optax.incremental_update(online, target, TAU)
-
-
 def run_case(name: str, online, agents: int | None, reps: int) -> list[dict]:
   target = jax.tree.map(lambda x: x + 0.01, online)
   state = tsoft_jax.init_tsoft_state(target, TAU)
@@ -154,7 +150,7 @@ def run_case(name: str, online, agents: int | None, reps: int) -> list[dict]:
       ("copy", copy_update, 1, (online, target)),
       ("soft", soft_update, 1, (online, target)),
       ("t-soft", tsoft_update, 2, (online, target, state)),
-      ("soft packed", packed_soft_update, 1, (online_packed, target_packed)),
+      ("soft packed", soft_update, 1, (online_packed, target_packed)),
       ("t-soft packed", tsoft_update, 2, (online_packed, target_packed, packed_state)),
     ):
       carry = jax.tree.map(jnp.copy, args[1:])  # fresh buffers: donation consumes them

@@ -141,12 +141,6 @@ def baseline(networks: Networks, target: Any, obs: jax.Array) -> Baseline:
   )
 
 
-def act(networks: Networks, state: AgentState, obs: jax.Array, key: jax.Array) -> jax.Array:
-  """Samples an (unbounded) action from the target policy zeta (paper, appendix A)."""
-  dist = networks.policy.apply({"params": state.target["policy"]}, obs)
-  return distributions.sample(key, dist)
-
-
 def look_ahead(
   networks: Networks, target: Any, final_obs: jax.Array, obs: jax.Array, key: jax.Array
 ) -> Lookahead:

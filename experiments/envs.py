@@ -81,8 +81,8 @@ def _pybullet_system(model: str, edits: list[tuple[str, str]], timestep: float):
 
 # The backends on which the rebuilt pendulums reproduce PyBullet's numbers at one physics step
 # of 0.0165 s (semi-implicit Euler, as PyBullet). Brax's spring and positional backends
-# integrate differently: at the same step they move the cart 15-75% less after ten pushes
-# (measured through make_env, 2026-12-13), so they are refused for these tasks.
+# integrate differently and did not reproduce PyBullet's push test when tried during
+# development (that check is not kept as a script), so they are refused for these tasks.
 PYBULLET_BACKENDS = ("mjx", "generalized")
 
 
@@ -227,8 +227,8 @@ class DoublePendulum(brax_base.PipelineEnv):
     by `pole2.pose()`) is computed at the start of the physics step, before the joints
     are integrated: one step behind the joint angles in the observation. PyBullet's
     observation, reward and termination use it so; matching it reproduces PyBullet's
-    first observations to 1e-6 and its falls to a step (forward kinematics of the new
-    angles would end episodes 1-2 steps earlier than PyBullet).
+    first observations to 1e-6 and its falls to a step
+    (`benchmarks/pybullet_reference.py --compare`).
     """
     frame_pos, frame_rot = pipeline_state.x.pos[2], pipeline_state.x.rot[2]
     com = frame_pos + brax_math.rotate(self._pole2_com, frame_rot)

@@ -38,9 +38,6 @@ from experiments.config import (
 )
 from experiments.train import AgentCarry, make_train
 
-CHECKPOINT = CHECKPOINT_FILE
-CONFIG = CONFIG_FILE
-
 
 class StudyMismatchError(ValueError):
   """The output folder holds a different study's checkpoint."""
@@ -90,17 +87,19 @@ def prepare_out_dir(config: StudyConfig, out_dir: Path) -> bool:
   """
   out_dir.mkdir(parents=True, exist_ok=True)
   wanted = config_to_dict(config)
-  config_path = out_dir / CONFIG
-  has_checkpoint = (out_dir / CHECKPOINT).exists()
+  config_path = out_dir / CONFIG_FILE
+  has_checkpoint = (out_dir / CHECKPOINT_FILE).exists()
   if config_path.exists():
     existing = json.loads(config_path.read_text()).get("study")
     if existing != wanted and (has_checkpoint or (out_dir / "scores.csv").exists()):
       raise StudyMismatchError(
-        f"{out_dir} holds a different study (its {CONFIG} differs from this one); "
+        f"{out_dir} holds a different study (its {CONFIG_FILE} differs from this one); "
         "use another --out folder or delete that one"
       )
   elif has_checkpoint:
-    raise StudyMismatchError(f"{out_dir} has a checkpoint but no {CONFIG}; refusing to reuse it")
+    raise StudyMismatchError(
+      f"{out_dir} has a checkpoint but no {CONFIG_FILE}; refusing to reuse it"
+    )
   payload = {
     "study": wanted,
     "agents": [{"method": m, "seed": s} for m, s in config.grid],
@@ -128,7 +127,7 @@ def save_checkpoint(out_dir: Path, carry: AgentCarry, chunks: int) -> None:
     "paths": _leaf_paths(carry),
     "chunks": chunks,
   }
-  _atomic_write(out_dir / CHECKPOINT, serialization.msgpack_serialize(state))
+  _atomic_write(out_dir / CHECKPOINT_FILE, serialization.msgpack_serialize(state))
 
 
 def _leaf_paths(tree) -> str:
@@ -140,7 +139,7 @@ def _leaf_paths(tree) -> str:
 
 def load_checkpoint(out_dir: Path, template: AgentCarry) -> tuple[AgentCarry, int]:
   """Restores a carry shaped like `template`; a checkpoint of another shape is refused."""
-  state = serialization.msgpack_restore((out_dir / CHECKPOINT).read_bytes())
+  state = serialization.msgpack_restore((out_dir / CHECKPOINT_FILE).read_bytes())
   leaves, treedef = jax.tree.flatten(template)
   stored = [state["leaves"][str(i)] for i in range(len(state["leaves"]))]
   shapes_match = len(stored) == len(leaves) and all(

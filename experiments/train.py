@@ -26,6 +26,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from experiments import agent as agent_lib
@@ -63,7 +64,7 @@ class Trainer(NamedTuple):
 
 
 _FIELD = {name: i for i, name in enumerate(LOG_FIELDS)}
-_MEAN_FIELDS = jnp.array([name not in SUMMED_LOG_FIELDS for name in LOG_FIELDS])
+_MEAN_FIELDS = np.array([name not in SUMMED_LOG_FIELDS for name in LOG_FIELDS])
 
 
 def log_row(values: dict[str, jax.Array]) -> jax.Array:

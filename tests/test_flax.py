@@ -37,17 +37,9 @@ def test_linen_params_tree():
     tsoft_jax.tsoft_incremental_update(bad, target, state, 0.5, 1.0)
 
 
-def test_nnx_param_state():
-  class Net(nnx.Module):
-    def __init__(self, rngs):
-      self.l1 = nnx.Linear(3, 4, rngs=rngs)
-      self.l2 = nnx.Linear(4, 1, rngs=rngs)
-
-    def __call__(self, x):
-      return self.l2(nnx.relu(self.l1(x)))
-
-  online_model = Net(nnx.Rngs(0))
-  target_model = Net(nnx.Rngs(1))
+def test_nnx_param_state(make_nnx_net):
+  online_model = make_nnx_net(0)
+  target_model = make_nnx_net(1)
   online = nnx.state(online_model, nnx.Param)
   target = nnx.state(target_model, nnx.Param)
   state = tsoft_jax.init_tsoft_state(target, 0.5)

@@ -154,7 +154,7 @@ def test_packed_nan_leaf_is_skipped_like_the_pytree():
   assert bool(jnp.all(jnp.isfinite(packed.buffer)))
 
 
-def test_packed_linen_and_nnx_trees():
+def test_packed_linen_and_nnx_trees(make_nnx_net):
   class MLP(nn.Module):
     @nn.compact
     def __call__(self, x):
@@ -168,15 +168,7 @@ def test_packed_linen_and_nnx_trees():
   *_, packed, _ = run_both(seq, target, 0.5, 1.0, width=16)
   model.apply({"params": packed.unpack()}, jnp.ones((2, 3)))
 
-  class Net(nnx.Module):
-    def __init__(self, rngs):
-      self.l1 = nnx.Linear(3, 4, rngs=rngs)
-      self.l2 = nnx.Linear(4, 1, rngs=rngs)
-
-    def __call__(self, x):
-      return self.l2(nnx.relu(self.l1(x)))
-
-  net = Net(nnx.Rngs(0))
+  net = make_nnx_net(0)
   target = nnx.state(net, nnx.Param)
   seq = [drift(target, jax.random.PRNGKey(i)) for i in range(10)]
   *_, packed, _ = run_both(seq, target, 0.5, 1.0)

@@ -3,6 +3,7 @@
 The reference numbers were measured from PyBullet 3.2.7 (`InvertedPendulumSwingupBulletEnv-v0`,
 `InvertedDoublePendulumBulletEnv-v0`, gym 0.23.1) for seeds 0-7: each row starts from the reset
 angles PyBullet drew for that seed, so ours is replayed from the same state.
+`benchmarks/pybullet_reference.py --pybullet` measures them again (in a scratch venv with PyBullet).
 """
 
 import functools

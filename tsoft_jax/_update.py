@@ -206,7 +206,7 @@ def tsoft_incremental_update(
   tau_value = jnp.asarray(tau, _STAT_DTYPE)
   inv_nu = 1.0 / jnp.asarray(nu, _STAT_DTYPE)
   if isinstance(online, PackedTree) or isinstance(target, PackedTree):
-    result = _packed_update(online, target, state, tau_value, inv_nu, eps)
+    result = _packed_update(online, target, state, tau_value, inv_nu, eps, return_diagnostics)
   else:
     result = _tree_update(online, target, state, tau_value, inv_nu, eps, return_diagnostics)
   return result if return_diagnostics else result[:2]
@@ -286,7 +286,7 @@ def _tree_update(online, target, state, tau, inv_nu, eps, with_diagnostics):
   return unflatten(new_target), TSoftState(*(unflatten(f) for f in new_stats)), diagnostics
 
 
-def _packed_update(online, target, state, tau, inv_nu, eps):
+def _packed_update(online, target, state, tau, inv_nu, eps, with_diagnostics):
   if not (isinstance(online, PackedTree) and isinstance(target, PackedTree)):
     raise TypeError(
       "online and target must both be PackedTree or both be ordinary pytrees, got "
@@ -333,9 +333,9 @@ def _packed_update(online, target, state, tau, inv_nu, eps):
     return (leaf_sums * inv_size).astype(_STAT_DTYPE)
 
   delta2 = leaf_means(jnp.square)
-  # A second reduction over the same inputs; XLA drops it unless the caller reads
-  # it (XLA:CPU does not fuse two reductions into one pass; RESULTS.md measures it).
-  mean_abs = leaf_means(jnp.abs)
+  # A second reduction over the same inputs, only when asked for (XLA:CPU does not
+  # fuse two reductions into one pass; RESULTS.md measures it).
+  mean_abs = leaf_means(jnp.abs) if with_diagnostics else None
   applied, new_stats, take = _leaf_rule(
     delta2, tuple(state), tau, inv_nu, eps, jnp.asarray(sizes > 0)
   )
@@ -348,7 +348,7 @@ def _packed_update(online, target, state, tau, inv_nu, eps):
   return (
     PackedTree(blended, layout),
     PackedTSoftState(*new_stats),
-    LeafDiagnostics(delta2, mean_abs),
+    LeafDiagnostics(delta2, mean_abs) if with_diagnostics else None,
   )
 
 
