@@ -1,31 +1,62 @@
 """Training speed of the whole study program against its two floors, in one run.
 
 On one task (default Ant) with 40 agents (4 methods x 10 seeds), it measures:
-  training      agent-steps/s of the compiled chunk (act, physics, learn, both targets);
-  physics-only  env steps/s of the same environments at the same batch, random actions;
+  training      agent-steps/s of the compiled chunk (act, physics, learn, both targets),
+                with the agents sharded over all devices (`train.agent_sharding`) and, in
+                the same process, on one device;
+  physics-only  env steps/s of the same environments at the same batch and sharding,
+                random actions, stepped as the training program steps them
+                (`EpisodicEnv.step_many`: a reset only when an episode ends);
   memory floor  the bytes one agent step must move at the least -- parameters, targets,
                 traces (e, r) and optimizer state (m, v, v_max) read and written once --
                 over a copy bandwidth measured in the same run, as agent-steps/s;
-  compile       seconds to compile the chunk.
+  compile       seconds to compile the chunk;
+and where one step's time goes (each part alone, one device).
 
-  python benchmarks/bench_train.py [--task ant] [--seeds 10] [--steps 200]
+  python benchmarks/bench_train.py [--task ant] [--seeds 10] [--steps 200] [--cpu-devices N]
+  python benchmarks/bench_train.py --scaling 8,40,160,640   # cost against the agent count
+  python benchmarks/bench_train.py --grid                   # the paper's full grid, per task
+
+Before JAX starts it sets the CPU flags the CLI sets (experiments/xla_flags.py), with
+`--cpu-devices` (default: the number of cores) XLA's host device count; a flag that
+`XLA_FLAGS` already names is left as the caller set it.
 """
 
 from __future__ import annotations
 
-import argparse
-import datetime
-import platform
-import time
+import sys
 
-import jax
-import jax.numpy as jnp
-import numpy as np
-from bench_update import timed
 
-from experiments.config import StudyConfig, TaskConfig
-from experiments.study import resolved
-from experiments.train import make_train
+def _early_cpu_flags(argv: list[str]) -> None:
+  # Before jax is imported: the CPU device count is fixed when the backend starts.
+  from experiments.xla_flags import apply_cpu_flags
+
+  cores = None
+  for i, arg in enumerate(argv):
+    if arg == "--cpu-devices" and i + 1 < len(argv):
+      cores = int(argv[i + 1])
+    elif arg.startswith("--cpu-devices="):
+      cores = int(arg.split("=", 1)[1])
+  apply_cpu_flags(cores=cores)
+
+
+if __name__ == "__main__":
+  _early_cpu_flags(sys.argv[1:])
+
+import argparse  # noqa: E402
+import dataclasses  # noqa: E402
+import datetime  # noqa: E402
+import platform  # noqa: E402
+import time  # noqa: E402
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+from bench_update import timed  # noqa: E402
+
+from experiments.config import TASK_EPISODES, StudyConfig, TaskConfig  # noqa: E402
+from experiments.study import resolved  # noqa: E402
+from experiments.train import agent_sharding, make_train  # noqa: E402
 
 
 def copy_bandwidth(n_floats: int) -> float:
@@ -36,24 +67,72 @@ def copy_bandwidth(n_floats: int) -> float:
   return 2 * 4 * n_floats / timed(run, (x,), 5, steps)
 
 
-def physics_rate(env, n_envs: int, steps: int) -> float:
-  def run(key):
-    states = jax.vmap(env.reset)(jax.random.split(key, n_envs))
+def physics_rate(env, n_envs: int, steps: int, sharding, reset_every_step: bool = False) -> float:
+  """Env steps/s of `n_envs` environments under random actions, sharded like the agents.
+
+  `reset_every_step` steps them as a vmapped `EpisodicEnv.step` (a fresh initial state
+  computed for every environment on every step: the program before `step_many`).
+  """
+  step = jax.vmap(env.step) if reset_every_step else env.step_many
+
+  def run(keys):
+    states = jax.vmap(env.reset)(keys)
 
     def body(states, k):
       actions = jax.random.uniform(k, (n_envs, env.action_size), minval=-1, maxval=1)
-      return jax.vmap(env.step)(states, actions), None
+      return step(states, actions), None
 
-    return jax.lax.scan(body, states, jax.random.split(key, steps))[0].obs
+    return jax.lax.scan(body, states, jax.random.split(keys[0], steps))[0].obs
 
-  compiled = jax.jit(run)
-  jax.block_until_ready(compiled(jax.random.PRNGKey(0)))
+  compiled = jax.jit(run, in_shardings=sharding, out_shardings=sharding)
+  keys = jax.device_put(jax.random.split(jax.random.PRNGKey(0), n_envs), sharding)
+  jax.block_until_ready(compiled(keys))
   times = []
-  for rep in range(3):
+  for _ in range(3):
     start = time.perf_counter()
-    jax.block_until_ready(compiled(jax.random.PRNGKey(rep + 1)))
+    jax.block_until_ready(compiled(keys))
     times.append(time.perf_counter() - start)
   return n_envs * steps / float(np.median(times))
+
+
+def time_training(config: StudyConfig, steps: int, devices=None, reps: int = 3) -> dict:
+  """Compiles one chunk of `steps` env steps and times it; agents sharded over `devices`."""
+  config = resolved(dataclasses.replace(config, chunk_steps=steps))
+  trainer = make_train(config)
+  n_agents = len(config.grid)
+  sharding = agent_sharding(n_agents, devices)
+  seeds, specs = jax.device_put(config.agent_inputs(), sharding)
+  kw = {"in_shardings": sharding, "out_shardings": sharding}
+  carry = jax.jit(trainer.init, **kw)(seeds, specs)
+  start = time.perf_counter()
+  compiled = jax.jit(trainer.run_chunk, donate_argnums=0, **kw).lower(carry, specs).compile()
+  compile_s = time.perf_counter() - start
+  carry = compiled(carry, specs)
+  jax.block_until_ready(carry)
+  times = []
+  for _ in range(reps):
+    start = time.perf_counter()
+    carry = compiled(carry, specs)
+    jax.block_until_ready(carry)
+    times.append(time.perf_counter() - start)
+  memory = compiled.memory_analysis()
+  carry_bytes = sum(x.nbytes for x in jax.tree.leaves(carry))
+  return {
+    "trainer": trainer,
+    "config": config,
+    "carry": carry,
+    "specs": specs,
+    "compiled": compiled,
+    "sharding": sharding,
+    "devices": len(sharding.mesh.devices.flat),
+    "rate": n_agents * steps / float(np.median(times)),
+    "compile_s": compile_s,
+    "carry_bytes": carry_bytes,
+    # Arguments (the carry, donated: the outputs reuse them) plus XLA's temporaries.
+    "peak_bytes": (memory.argument_size_in_bytes + memory.temp_size_in_bytes)
+    if memory is not None
+    else float("nan"),
+  }
 
 
 def breakdown(trainer, n_agents: int, steps: int = 50) -> list[tuple[str, float]]:
@@ -126,6 +205,14 @@ def breakdown(trainer, n_agents: int, steps: int = 50) -> list[tuple[str, float]
 
     return jax.vmap(one)(s)
 
+  def action_sample(s):
+    def one(a, t, k):
+      dist = networks.policy.apply({"params": a.target["policy"]}, t.obs)
+      return distributions.sample(k, dist)
+
+    action = jax.vmap(one)(s, tr, jax.random.split(jax.random.PRNGKey(1), n_agents))
+    return s.replace(updates=s.updates + jnp.sum(action).astype(jnp.int32))
+
   rows = []
   for name, fn in (
     ("whole agent step (no physics)", full),
@@ -133,6 +220,7 @@ def breakdown(trainer, n_agents: int, steps: int = 50) -> list[tuple[str, float]
     ("TLaProp step + apply", optimizer_step),
     ("t-soft update of both targets", target_update),
     ("eligibility traces", trace_update),
+    ("target policy forward + Student-t sample (chi2 rejection loop)", action_sample),
   ):
     run = jax.jit(
       lambda c, fn=fn: jax.lax.scan(lambda c, _: (fn(c), None), c, None, length=steps)[0]
@@ -172,6 +260,134 @@ def print_profile(run_chunk, carry, methods, steps: int, top: int = 12) -> None:
     print(f"| {name} | {dur / whole:.1%} |")
 
 
+def header() -> str:
+  return (
+    f"# bench_train  {datetime.date.today()}  {platform.node()}  jax {jax.__version__}"
+    f"  {len(jax.devices())} x {jax.devices()[0].device_kind}"
+  )
+
+
+def study(task: str, backend: str | None, seeds: int) -> StudyConfig:
+  return StudyConfig(task=TaskConfig(task, backend, episodes=10_000), seeds=seeds)
+
+
+def main_report(args) -> None:
+  """Ant (or --task) at one batch: the goals' table, the breakdown, optionally a profile."""
+  config = study(args.task, args.backend, args.seeds)
+  one_device = time_training(config, args.steps, devices=jax.devices()[:1])
+  sharded = time_training(config, args.steps)
+  trainer, n_agents = sharded["trainer"], len(config.grid)
+  physics = physics_rate(trainer.env, n_agents, args.steps, sharded["sharding"])
+  physics_reset = physics_rate(
+    trainer.env, n_agents, args.steps, sharded["sharding"], reset_every_step=True
+  )
+  physics_one = physics_rate(trainer.env, n_agents, args.steps, one_device["sharding"])
+
+  one = jax.tree.map(lambda x: x[0], sharded["carry"].agent)
+  n_params = sum(x.size for x in jax.tree.leaves(one.params))
+  # params, targets, e, r, m, v, v_max: 7 float32 arrays of n_params, read and written once.
+  floor_bytes = 7 * 2 * 4 * n_params
+  bandwidth = copy_bandwidth(max(n_agents * n_params * 7, 1 << 22))
+  floor_rate = bandwidth / floor_bytes
+  rate = sharded["rate"]
+
+  print(header())
+  print(f"task {sharded['config'].task.task}, backend {sharded['config'].task.backend}, "
+        f"{n_agents} agents, {n_params:,} parameters per agent (value + policy), "
+        f"agents over {sharded['devices']} devices")  # fmt: skip
+  print("| quantity | value |\n|---|---:|")
+  print(f"| training agent-steps/s ({sharded['devices']} devices) | {rate:,.0f} |")
+  print(f"| training agent-steps/s (1 device) | {one_device['rate']:,.0f} |")
+  print(f"| physics-only env steps/s (same batch, {sharded['devices']} devices) | {physics:,.0f} |")
+  print(f"| physics-only, 1 device | {physics_one:,.0f} |")
+  print(f"| physics-only, a reset computed every step (the old env step) | {physics_reset:,.0f} |")
+  print(f"| training / physics-only | {rate / physics:.1%} |")
+  print(f"| memory floor: bytes per agent step | {floor_bytes / 1e6:.2f} MB |")
+  print(f"| copy bandwidth | {bandwidth / 1e9:.1f} GB/s |")
+  print(f"| memory-floor agent-steps/s | {floor_rate:,.0f} |")
+  print(f"| training / memory floor | {rate / floor_rate:.1%} |")
+  print(f"| compile (chunk, {sharded['devices']} devices) | {sharded['compile_s']:.1f} s |")
+  print(f"| compile (chunk, 1 device) | {one_device['compile_s']:.1f} s |")
+  step_ms = 1e3 * n_agents / one_device["rate"]
+  physics_ms = 1e3 * n_agents / physics_one
+  print(f"\nwhere one step of all {n_agents} agents goes (1 device; each part alone, same batch):")
+  print("| part | ms per step |\n|---|---:|")
+  print(f"| the whole training step (measured above, 1 device) | {step_ms:.1f} |")
+  print(f"| physics only (measured above, 1 device) | {physics_ms:.1f} |")
+  for name, ms in breakdown(trainer, n_agents):
+    print(f"| {name} | {ms:.1f} |")
+  print(f"| memory floor (measured above) | {1e3 * n_agents / floor_rate:.1f} |")
+  if args.profile:
+    print_profile(one_device["compiled"], one_device["carry"], one_device["specs"], args.steps)
+
+
+def main_scaling(args) -> None:
+  """Agent-steps/s and memory against the number of agents (methods x seeds)."""
+  counts = [int(c) for c in args.scaling.split(",")]
+  rows = []
+  for n in counts:
+    if n % 4:
+      raise SystemExit(f"--scaling counts must be multiples of 4 (the four methods), got {n}")
+    steps = max(20, args.steps * 40 // n)  # about the same agent-steps per timed call
+    result = time_training(study(args.task, args.backend, n // 4), steps)
+    rows.append((n, steps, result))
+    print(f"  {n} agents: {result['rate']:,.0f} agent-steps/s", file=sys.stderr, flush=True)
+  print(header())
+  print(f"task {rows[0][2]['config'].task.task}, agents over up to {len(jax.devices())} devices")
+  print("| agents | devices | steps per call | agent-steps/s | ms per step | carry MB |"
+        " peak MB (arguments + XLA temporaries) | compile s |")  # fmt: skip
+  print("|---:|---:|---:|---:|---:|---:|---:|---:|")
+  for n, steps, r in rows:
+    print(f"| {n} | {r['devices']} | {steps} | {r['rate']:,.0f} | {1e3 * n / r['rate']:.1f} |"
+          f" {r['carry_bytes'] / 1e6:,.0f} | {r['peak_bytes'] / 1e6:,.0f} |"
+          f" {r['compile_s']:.1f} |")  # fmt: skip
+  if args.plot:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_rate, ax_mem) = plt.subplots(1, 2, figsize=(9, 3.4))
+    agents = [n for n, _, _ in rows]
+    ax_rate.plot(agents, [r["rate"] for _, _, r in rows], "o-")
+    ax_rate.set(xscale="log", xlabel="agents", ylabel="agent-steps/s", title="throughput")
+    ax_mem.plot(agents, [r["peak_bytes"] / 1e9 for _, _, r in rows], "o-", label="peak")
+    ax_mem.plot(agents, [r["carry_bytes"] / 1e9 for _, _, r in rows], "s--", label="carry")
+    ax_mem.set(xscale="log", yscale="log", xlabel="agents", ylabel="GB", title="memory")
+    ax_mem.legend()
+    for ax in (ax_rate, ax_mem):
+      ax.set_xticks(agents, [str(a) for a in agents])
+      ax.grid(alpha=0.3)
+    fig.suptitle(f"bench_train --scaling, {rows[0][2]['config'].task.task}, "
+                 f"{len(jax.devices())} CPU devices, {datetime.date.today()}")  # fmt: skip
+    fig.tight_layout()
+    fig.savefig(args.plot, dpi=120)
+    print(f"wrote {args.plot}", file=sys.stderr)
+
+
+def main_grid(args) -> None:
+  """The paper's full grid (4 tasks x 4 methods x 10 seeds): measured rate x its steps."""
+  tasks = ("swingup", "double_pendulum", "halfcheetah", "ant")
+  rows = []
+  for task in tasks:
+    result = time_training(study(task, None, 10), args.steps)
+    rows.append((task, result))
+    print(f"  {task}: {result['rate']:,.0f} agent-steps/s", file=sys.stderr, flush=True)
+  print(header())
+  print("| task | backend | agent-steps/s (40 agents) | paper's episodes | agent-steps (at most) |"
+        " wall time at most |")  # fmt: skip
+  print("|---|---|---:|---:|---:|---:|")
+  total = 0.0
+  for task, r in rows:
+    episodes = TASK_EPISODES[task]
+    steps = 40 * episodes * 1000  # episodes end at 1000 steps or earlier (terminations)
+    seconds = steps / r["rate"]
+    total += seconds
+    print(f"| {task} | {r['config'].task.backend} | {r['rate']:,.0f} | {episodes:,} |"
+          f" {steps:,.0f} | {seconds / 3600:.1f} h |")  # fmt: skip
+  print(f"| all four | | | | | {total / 3600:.1f} h |")
+
+
 def main() -> None:
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   parser.add_argument("--task", default="ant")
@@ -179,71 +395,25 @@ def main() -> None:
   parser.add_argument("--seeds", type=int, default=10)
   parser.add_argument("--steps", type=int, default=200, help="env steps per timed chunk")
   parser.add_argument(
+    "--cpu-devices",
+    type=int,
+    default=None,
+    help="XLA host devices (read before JAX starts; default: the cores)",
+  )
+  parser.add_argument("--scaling", default=None, help="agent counts, e.g. 8,40,160,640")
+  parser.add_argument("--plot", default=None, help="with --scaling: save a figure here")
+  parser.add_argument("--grid", action="store_true", help="time the four tasks at 40 agents")
+  parser.add_argument(
     "--profile", action="store_true",
     help="also trace one chunk with jax.profiler and print the ops that take the most time",
   )  # fmt: skip
   args = parser.parse_args()
-
-  config = resolved(
-    StudyConfig(
-      task=TaskConfig(args.task, args.backend, episodes=10_000),
-      seeds=args.seeds,
-      chunk_steps=args.steps,
-    )
-  )
-  trainer = make_train(config)
-  seeds, methods = config.agent_inputs()
-  n_agents = len(config.grid)
-  carry = jax.jit(trainer.init)(seeds, methods)
-
-  start = time.perf_counter()
-  run_chunk = jax.jit(trainer.run_chunk, donate_argnums=0).lower(carry, methods).compile()
-  compile_s = time.perf_counter() - start
-  carry = run_chunk(carry, methods)
-  jax.block_until_ready(carry)
-  times = []
-  for _ in range(3):
-    start = time.perf_counter()
-    carry = run_chunk(carry, methods)
-    jax.block_until_ready(carry)
-    times.append(time.perf_counter() - start)
-  train_rate = n_agents * args.steps / float(np.median(times))
-
-  physics = physics_rate(trainer.env, n_agents, args.steps)
-
-  one = jax.tree.map(lambda x: x[0], carry.agent)
-  n_params = sum(x.size for x in jax.tree.leaves(one.params))
-  # params, targets, e, r, m, v, v_max: 7 float32 arrays of n_params, read and written once.
-  floor_bytes = 7 * 2 * 4 * n_params
-  bandwidth = copy_bandwidth(max(n_agents * n_params * 7, 1 << 22))
-  floor_rate = bandwidth / floor_bytes
-
-  print(
-    f"# bench_train  {datetime.date.today()}  {platform.node()}  jax {jax.__version__}"
-    f"  devices {jax.devices()}"
-  )
-  print(f"task {config.task.task}, backend {config.task.backend}, {n_agents} agents, "
-        f"{n_params:,} parameters per agent (value + policy)")  # fmt: skip
-  print("| quantity | value |\n|---|---:|")
-  print(f"| training agent-steps/s | {train_rate:,.0f} |")
-  print(f"| physics-only env steps/s (same batch) | {physics:,.0f} |")
-  print(f"| training / physics-only | {train_rate / physics:.1%} |")
-  print(f"| memory floor: bytes per agent step | {floor_bytes / 1e6:.2f} MB |")
-  print(f"| copy bandwidth | {bandwidth / 1e9:.1f} GB/s |")
-  print(f"| memory-floor agent-steps/s | {floor_rate:,.0f} |")
-  print(f"| training / memory floor | {train_rate / floor_rate:.1%} |")
-  print(f"| compile (chunk) | {compile_s:.1f} s |")
-  step_ms = 1e3 * n_agents / train_rate
-  physics_ms = 1e3 * n_agents / physics
-  print(f"\nwhere one step of all {n_agents} agents goes (each part alone, same batch):")
-  print("| part | ms per step |\n|---|---:|")
-  print(f"| the whole training step (measured above) | {step_ms:.1f} |")
-  print(f"| physics only (measured above) | {physics_ms:.1f} |")
-  for name, ms in breakdown(trainer, n_agents):
-    print(f"| {name} | {ms:.1f} |")
-  print(f"| memory floor (measured above) | {1e3 * n_agents / floor_rate:.1f} |")
-  if args.profile:
-    print_profile(run_chunk, carry, methods, args.steps)
+  if args.scaling:
+    main_scaling(args)
+  elif args.grid:
+    main_grid(args)
+  else:
+    main_report(args)
 
 
 if __name__ == "__main__":

@@ -13,7 +13,13 @@ import json
 import sys
 from pathlib import Path
 
-import tsoft_jax
+# Before any import of jax: one XLA CPU device per core, and in-place loop buffers
+# (experiments/xla_flags.py says why, with the measurements).
+from experiments.xla_flags import apply_cpu_flags
+
+apply_cpu_flags()
+
+import tsoft_jax  # noqa: E402
 
 # The README's default study: sized to finish in about 10 minutes on a 2-core CPU.
 DEFAULT_EPISODES = 20

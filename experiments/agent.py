@@ -183,41 +183,39 @@ def importance_weights(
   return jax.lax.stop_gradient(w_value), jax.lax.stop_gradient(w_policy)
 
 
-def _mean_abs_difference(a: Any, b: Any) -> jax.Array:
-  total = sum(
-    jnp.sum(jnp.abs(x - y)) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True)
-  )
-  return total / sum(x.size for x in jax.tree.leaves(a))
+def _tree_mean(leaf_means: Any, tree: Any) -> jax.Array:
+  """The mean over every element of `tree`, from per-leaf means."""
+  sizes = [x.size for x in jax.tree.leaves(tree)]
+  total = sum(m * n for m, n in zip(jax.tree.leaves(leaf_means), sizes, strict=True))
+  return total / sum(sizes)
 
 
-def agent_step(
+class Gradients(NamedTuple):
+  """What the first half of a step (`online_gradients`) hands to the second (`learn`).
+
+  The raw gradients and the per-agent scalars that scale them: `learn` reads nothing else
+  of the networks' forward passes (`benchmarks/bench_train.py` times the halves apart).
+  """
+
+  value_grad: Any  # dV_theta(s)/dtheta
+  log_prob_grad: Any  # d log pi_eta(a|s)/deta
+  w_value: jax.Array  # the critic's importance weight (a constant)
+  w_policy: jax.Array  # the policy's importance weight (a constant)
+  td_error: jax.Array  # the regularised delta
+  ratio: jax.Array  # rho = pi_eta(a|s) / pi_zeta(a|s)
+  divergence: jax.Array  # D_t, the trace divergence to the targets
+
+
+def online_gradients(
   networks: Networks,
-  optimizer: optax.GradientTransformation,
   agent: AgentConfig,
-  method: tsoft_jax.TargetUpdateConfig,
   state: AgentState,
   transition: Transition,
   baseline: Baseline,
-  learning: jax.Array | None = None,
-) -> tuple[AgentState, StepInfo]:
-  """One online update on one transition (docs/algorithm.md, steps 1-10).
+) -> Gradients:
+  """Steps 1-6 of an online update: TD error, weights, gradients, trace divergence.
 
-  Args:
-    networks: the value and policy modules.
-    optimizer: TLaProp (or any optax transformation) over {"value", "policy"}.
-    agent: the hyper-parameters; floats may be traced.
-    method: the target update (n, tau, nu); may be traced.
-    state: the agent before the step.
-    transition: s_t, a_t (sampled from the target policy), r_t, the bootstrap value at
-      s_{t+1} (from `look_ahead`) and flags.
-    baseline: the target outputs at s_t, carried from the previous step's `look_ahead`
-      (`baseline(networks, target, s_0)` at the first state of the run).
-    learning: optional boolean scalar; where false, the networks and their targets are
-      left unchanged (an agent that finished its budget). The select sits right after
-      each update, where XLA can fuse it into the update's own kernel.
-
-  Returns:
-    The agent after the step (traces reset if the episode ended) and diagnostics.
+  Args: as `agent_step`.
   """
   gamma = agent.gamma
   value_apply = lambda p, s: networks.value.apply({"params": p}, s)
@@ -245,29 +243,56 @@ def agent_step(
   ratio = jnp.exp(log_prob - distributions.log_prob(target_dist, action))
   w_value, w_policy = importance_weights(td, ratio, agent.ppo_epsilon, agent.policy_regularizer)
 
+  # 6. The divergence to the targets ("past" networks) that drives the traces' decay.
+  divergence = traces.trace_divergence(distributions.kl(dist, target_dist), value, baseline.value)
+  return Gradients(
+    value_grad=value_grad,
+    log_prob_grad=log_prob_grad,
+    w_value=w_value,
+    w_policy=w_policy,
+    td_error=td,
+    ratio=jax.lax.stop_gradient(ratio),
+    divergence=jax.lax.stop_gradient(divergence),
+  )
+
+
+def learn(
+  optimizer: optax.GradientTransformation,
+  agent: AgentConfig,
+  method: tsoft_jax.TargetUpdateConfig,
+  state: AgentState,
+  gradients: Gradients,
+  episode_end: jax.Array,
+  learning: jax.Array | None = None,
+) -> tuple[AgentState, StepInfo]:
+  """Steps 5 and 7-10 of an online update: traces, TLaProp, both target updates.
+
+  Args:
+    optimizer, agent, method, state, learning: as `agent_step`.
+    gradients: `online_gradients` of this step.
+    episode_end: 1.0 if the episode ended with this step (the traces are reset).
+  """
   # 5. The delta-free gradient g; the step's loss gradient is delta * g.
   grads = {
-    "value": jax.tree.map(lambda g: -w_value * g, value_grad),
-    "policy": jax.tree.map(lambda g: -w_policy * g, log_prob_grad),
+    "value": jax.tree.map(lambda g: -gradients.w_value * g, gradients.value_grad),
+    "policy": jax.tree.map(lambda g: -gradients.w_policy * g, gradients.log_prob_grad),
   }
-
-  # 6. Adaptive decay from the divergence to the targets ("past" networks).
-  divergence = traces.trace_divergence(distributions.kl(dist, target_dist), value, baseline.value)
 
   # 7. Two time-scale traces; 10. (in the same pass) if the episode ends here, the state
   # carried to the next step, which starts a new episode, has e = r = 0 and S = 0.
   trace_state, replacing, decay = traces.update_traces(
     state.traces,
     grads,
-    jax.lax.stop_gradient(divergence),
-    gamma=gamma,
+    gradients.divergence,
+    gamma=agent.gamma,
     lambda1=agent.lambda1,
     lambda2=agent.lambda2,
     kappa=agent.kappa,
-    reset=transition.episode_end > 0,
+    reset=episode_end > 0,
   )
 
   # 8. delta * r (the replacing trace) to the optimizer.
+  td = gradients.td_error
   step_grads = jax.tree.map(lambda r: td * r, replacing)
   updates, opt_state = optimizer.update(step_grads, state.opt_state, state.params)
   params = optax.apply_updates(state.params, updates)
@@ -276,9 +301,22 @@ def agent_step(
 
   # 9. Both targets follow through tsoft_jax with the method's (n, tau, nu).
   n_updates = state.updates + 1
-  target, tsoft = tsoft_jax.tsoft_periodic_update(
-    params, state.target, state.tsoft, n_updates, method.period, method.tau, method.nu
+  target, tsoft, measured = tsoft_jax.tsoft_periodic_update(
+    params,
+    state.target,
+    state.tsoft,
+    n_updates,
+    method.period,
+    method.tau,
+    method.nu,
+    return_diagnostics=True,
   )
+  # The divergence after the update, from the update's own reduction: per leaf,
+  # theta - phi' = (1 - tau_i)(theta - phi), with tau_i = 0 on a step that does not update.
+  # (Reading phi' again would be another pass, and makes XLA copy phi on every step.)
+  updated = jnp.mod(n_updates, method.period) == 0
+  applied = jax.tree.map(lambda rate: jnp.where(updated, rate, 0.0), tsoft.rate)
+  after = jax.tree.map(lambda mad, rate: mad * (1.0 - rate), measured.mean_abs_diff, applied)
   if learning is not None:
     target = jax.tree.map(lambda new, old: jnp.where(learning, new, old), target, state.target)
     tsoft = jax.tree.map(lambda new, old: jnp.where(learning, new, old), tsoft, state.tsoft)
@@ -294,14 +332,51 @@ def agent_step(
   )
   info = StepInfo(
     td_error=td,
-    ratio=jax.lax.stop_gradient(ratio),
+    ratio=gradients.ratio,
     trace_decay=decay,
-    divergence=_mean_abs_difference(params["value"], target["value"])
-    + _mean_abs_difference(params["policy"], target["policy"]),
+    divergence=_tree_mean(after["value"], params["value"])
+    + _tree_mean(after["policy"], params["policy"]),
     value_rate=tsoft_jax.tsoft_statistics(_sub(tsoft, "value")),
     policy_rate=tsoft_jax.tsoft_statistics(_sub(tsoft, "policy")),
   )
   return new_state, info
+
+
+def agent_step(
+  networks: Networks,
+  optimizer: optax.GradientTransformation,
+  agent: AgentConfig,
+  method: tsoft_jax.TargetUpdateConfig,
+  state: AgentState,
+  transition: Transition,
+  baseline: Baseline,
+  learning: jax.Array | None = None,
+) -> tuple[AgentState, StepInfo]:
+  """One online update on one transition (docs/algorithm.md, steps 1-10).
+
+  `learn(..., online_gradients(...), ...)`: the two halves in one function, for one agent.
+
+  Args:
+    networks: the value and policy modules.
+    optimizer: TLaProp (or any optax transformation) over {"value", "policy"}.
+    agent: the hyper-parameters; floats may be traced.
+    method: the target update (n, tau, nu); may be traced.
+    state: the agent before the step.
+    transition: s_t, a_t (sampled from the target policy), r_t, the bootstrap value at
+      s_{t+1} (from `look_ahead`) and flags.
+    baseline: the target outputs at s_t, carried from the previous step's `look_ahead`
+      (`baseline(networks, target, s_0)` at the first state of the run).
+    learning: optional boolean scalar; where false, the networks and their targets are
+      left unchanged (an agent that finished its budget). The select sits right after
+      each update, where XLA can fuse it into the update's own kernel.
+
+  Returns:
+    The agent after the step (traces reset if the episode ended) and diagnostics.
+  """
+  gradients = online_gradients(networks, agent, state, transition, baseline)
+  return learn(
+    optimizer, agent, method, state, gradients, transition.episode_end, learning=learning
+  )
 
 
 def _sub(tsoft: tsoft_jax.TSoftState, network: str) -> tsoft_jax.TSoftState:

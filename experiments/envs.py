@@ -332,25 +332,56 @@ class EpisodicEnv:
 
   def step(self, state: EnvState, action: jax.Array) -> EnvState:
     """One step; an episode that ends is reset at once (a fresh random initial state)."""
+    stepped, done, reset_key = self._advance(state, action)
+    return self._restart(stepped, done, self._fresh(reset_key, state.physics.done))
+
+  def step_many(self, states: EnvState, actions: jax.Array) -> EnvState:
+    """`jax.vmap(step)` over a leading batch axis, resetting only when an episode ends.
+
+    The same numbers as the vmapped `step` (the same keys draw the same initial states),
+    but the fresh initial states are computed only on steps where some episode ended:
+    under `vmap`, `step` computes a reset for every environment on every step.
+    """
+    stepped, done, reset_keys = jax.vmap(self._advance)(states, actions)
+
+    def restart(stepped):
+      fresh = jax.vmap(self._fresh)(reset_keys, states.physics.done)
+      return jax.vmap(self._restart)(stepped, done, fresh)
+
+    return jax.lax.cond(jnp.any(done), restart, lambda stepped: stepped, stepped)
+
+  def _advance(self, state: EnvState, action: jax.Array) -> tuple[EnvState, jax.Array, jax.Array]:
+    """The physics step and the episode's flags, before any reset."""
     physics = self.brax_env.step(state.physics, action)
     episode_step = state.episode_step + 1
     terminated = (physics.done > 0).astype(jnp.float32)
     truncated = ((episode_step >= self.episode_length) & (terminated == 0)).astype(jnp.float32)
     done = (terminated + truncated) > 0
     key, reset_key = jax.random.split(state.key)
-    fresh = self.brax_env.reset(reset_key)
-    # Brax's done flag belongs to the finished episode: the next one starts not-done.
-    fresh = fresh.replace(done=jnp.zeros_like(physics.done))
-    next_physics = jax.tree.map(lambda a, b: jnp.where(done, a, b), fresh, physics)
-    return EnvState(
-      physics=next_physics,
-      obs=next_physics.obs,
+    stepped = EnvState(
+      physics=physics,
+      obs=physics.obs,
       reward=physics.reward,
       terminated=terminated,
       truncated=truncated,
       final_obs=physics.obs,
-      episode_step=jnp.where(done, 0, episode_step).astype(jnp.int32),
+      episode_step=episode_step.astype(jnp.int32),
       key=key,
+    )
+    return stepped, done, reset_key
+
+  def _fresh(self, reset_key: jax.Array, done_like: jax.Array) -> brax_base.State:
+    fresh = self.brax_env.reset(reset_key)
+    # Brax's done flag belongs to the finished episode: the next one starts not-done.
+    return fresh.replace(done=jnp.zeros_like(done_like))
+
+  def _restart(self, stepped: EnvState, done: jax.Array, fresh: brax_base.State) -> EnvState:
+    """Where `done`, the next episode starts from `fresh`; the flags stay this step's."""
+    physics = jax.tree.map(lambda a, b: jnp.where(done, a, b), fresh, stepped.physics)
+    return stepped.replace(
+      physics=physics,
+      obs=physics.obs,
+      episode_step=jnp.where(done, 0, stepped.episode_step).astype(jnp.int32),
     )
 
 

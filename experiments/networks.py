@@ -38,7 +38,39 @@ class TorchDense(nn.Module):
     fan_in = x.shape[-1]
     kernel = self.param("kernel", torch_uniform(fan_in), (fan_in, self.features))
     bias = self.param("bias", torch_uniform(fan_in), (self.features,))
-    return x @ kernel + bias
+    return dense(x, kernel, bias)
+
+
+@jax.custom_vjp
+def dense(x: jax.Array, kernel: jax.Array, bias: jax.Array) -> jax.Array:
+  """x @ kernel + bias, whose kernel gradient for one input is an outer product.
+
+  The same numbers as autodiff's; but where autodiff computes the kernel gradient of a
+  single input as a transposed product (an (out, in) array that XLA:CPU then copies
+  into the kernel's layout on every step), this writes x_i * g_j in the kernel's own
+  layout, which XLA fuses into the kernels that consume it.
+  """
+  return x @ kernel + bias
+
+
+def _dense_fwd(x, kernel, bias):
+  return x @ kernel + bias, (x, kernel)
+
+
+def _dense_bwd(residuals, g):
+  x, kernel = residuals
+  if x.ndim == 1:
+    kernel_grad = x[:, None] * g[None, :]
+    bias_grad = g
+  else:
+    batch = x.reshape(-1, x.shape[-1])
+    grads = g.reshape(-1, g.shape[-1])
+    kernel_grad = batch.T @ grads
+    bias_grad = jnp.sum(grads, axis=0)
+  return g @ kernel.T, kernel_grad, bias_grad
+
+
+dense.defvjp(_dense_fwd, _dense_bwd)
 
 
 class Trunk(nn.Module):

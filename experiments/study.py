@@ -36,7 +36,7 @@ from experiments.config import (
   StudyConfig,
   TaskConfig,
 )
-from experiments.train import AgentCarry, make_train
+from experiments.train import AgentCarry, agent_sharding, make_train
 
 
 class StudyMismatchError(ValueError):
@@ -192,14 +192,20 @@ class Progress:
 
 @functools.lru_cache(maxsize=4)
 def compiled_study(config: StudyConfig):
-  """The trainer and its compiled init / chunk / evaluate (cached: one compile per config)."""
+  """The trainer, the agents' sharding and the compiled init / chunk / evaluate.
+
+  Cached: one compile per config. The agents are sharded over the devices
+  (`train.agent_sharding`); pass arrays placed with the returned sharding.
+  """
   trainer = make_train(config)
-  seeds, methods = config.agent_inputs()
-  init = jax.jit(trainer.init).lower(seeds, methods).compile()
+  sharding = agent_sharding(len(config.grid))
+  jit = functools.partial(jax.jit, in_shardings=sharding, out_shardings=sharding)
+  seeds, methods = jax.device_put(config.agent_inputs(), sharding)
+  init = jit(trainer.init).lower(seeds, methods).compile()
   carry = jax.eval_shape(trainer.init, seeds, methods)
-  run_chunk = jax.jit(trainer.run_chunk, donate_argnums=0).lower(carry, methods).compile()
-  evaluate = jax.jit(trainer.evaluate).lower(carry, seeds).compile()
-  return trainer, init, run_chunk, evaluate
+  run_chunk = jit(trainer.run_chunk, donate_argnums=0).lower(carry, methods).compile()
+  evaluate = jit(trainer.evaluate).lower(carry, seeds).compile()
+  return trainer, sharding, init, run_chunk, evaluate
 
 
 def run_study(
@@ -225,14 +231,20 @@ def run_study(
   out_dir = Path(out_dir)
   resume = prepare_out_dir(config, out_dir)
   start = time.perf_counter()
-  trainer, init, run_chunk, evaluate = compiled_study(config)
+  trainer, sharding, init, run_chunk, evaluate = compiled_study(config)
   if progress:
-    print(f"compiled the study in {time.perf_counter() - start:.1f} s", file=sys.stderr)
-  seeds, methods = config.agent_inputs()
+    devices = len(sharding.mesh.devices.flat)
+    print(
+      f"compiled the study in {time.perf_counter() - start:.1f} s"
+      f" ({len(config.grid)} agents on {devices} device{'s' if devices > 1 else ''})",
+      file=sys.stderr,
+    )
+  seeds, methods = jax.device_put(config.agent_inputs(), sharding)
   carry = init(seeds, methods)
   chunks = 0
   if resume:
     carry, chunks = load_checkpoint(out_dir, carry)
+    carry = jax.device_put(carry, sharding)
   budget = config.task.episode_budget
   total = len(config.grid) * budget
   max_total_chunks = -(-trainer.max_steps // config.chunk_steps)

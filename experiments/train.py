@@ -22,19 +22,22 @@ the trace decay d_t (episode means).
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from experiments import agent as agent_lib
 from experiments import distributions
 from experiments.config import LOG_FIELDS, SUMMED_LOG_FIELDS, AgentSpec, StudyConfig
 from experiments.envs import EnvState, EpisodicEnv, make_env
 
-__all__ = ["LOG_FIELDS", "AgentCarry", "StudyConfig", "Trainer", "make_train"]
+__all__ = ["LOG_FIELDS", "AgentCarry", "StudyConfig", "Trainer", "agent_sharding", "make_train"]
 
 
 @struct.dataclass
@@ -104,17 +107,23 @@ def make_train(config: StudyConfig) -> Trainer:
       log=jnp.zeros((budget, n_fields)),
     )
 
-  def step_one(carry: AgentCarry, spec: AgentSpec) -> AgentCarry:
+  def step_all(carry: AgentCarry, specs: AgentSpec) -> AgentCarry:
+    """One env step and one online update of every agent (batched over the agents).
+
+    Per agent it is `agent.agent_step` after one env step; the environments are stepped as
+    a batch so that fresh initial states are drawn only on steps where an episode ended
+    (`EpisodicEnv.step_many`), not for every agent on every step.
+    """
     # A finished agent is frozen: its networks, targets, counters, log and environment stop
     # changing. Its optimiser and trace buffers, never read again, are not masked: a select
     # over them would cost a pass over the whole state on every step.
     active = carry.episodes < budget
-    key, key_act = jax.random.split(carry.key)
-    env_state = env.step(carry.env, distributions.to_env_action(carry.action, low, high))
+    key, key_act = jax.vmap(jax.random.split, out_axes=1)(carry.key)
+    env_state = env.step_many(carry.env, distributions.to_env_action(carry.action, low, high))
     end = jnp.maximum(env_state.terminated, env_state.truncated)
     # The authors' timing: the targets' outputs at s_{t+1} before this step's update.
-    ahead = agent_lib.look_ahead(
-      networks, carry.agent.target, env_state.final_obs, env_state.obs, key_act
+    ahead = jax.vmap(functools.partial(agent_lib.look_ahead, networks))(
+      carry.agent.target, env_state.final_obs, env_state.obs, key_act
     )
     transition = agent_lib.Transition(
       obs=carry.env.obs,
@@ -124,30 +133,39 @@ def make_train(config: StudyConfig) -> Trainer:
       terminated=env_state.terminated,
       episode_end=end,
     )
-    agent_state, info = agent_lib.agent_step(
-      networks,
-      agent_lib.make_optimizer(spec.optimizer),
-      spec.agent,
-      spec.method,
-      carry.agent,
-      transition,
-      carry.baseline,
-      learning=active,
-    )
-    row = log_row(
-      {
-        "return": env_state.reward,
-        "length": jnp.ones(()),
-        "value_rate_mean": info.value_rate["rate_mean"],
-        "value_rate_max": info.value_rate["rate_max"],
-        "value_rate_min": info.value_rate["rate_min"],
-        "policy_rate_mean": info.policy_rate["rate_mean"],
-        "policy_rate_max": info.policy_rate["rate_max"],
-        "policy_rate_min": info.policy_rate["rate_min"],
-        "divergence": info.divergence,
-        "trace_decay": info.trace_decay,
-      }
-    )
+
+    def update_one(spec, agent, transition, baseline, learning):
+      return agent_lib.agent_step(
+        networks,
+        agent_lib.make_optimizer(spec.optimizer),
+        spec.agent,
+        spec.method,
+        agent,
+        transition,
+        baseline,
+        learning=learning,
+      )
+
+    agent_state, info = jax.vmap(update_one)(specs, carry.agent, transition, carry.baseline, active)
+    row = jax.vmap(
+      lambda reward, info: log_row(
+        {
+          "return": reward,
+          "length": jnp.ones(()),
+          "value_rate_mean": info.value_rate["rate_mean"],
+          "value_rate_max": info.value_rate["rate_max"],
+          "value_rate_min": info.value_rate["rate_min"],
+          "policy_rate_mean": info.policy_rate["rate_mean"],
+          "policy_rate_max": info.policy_rate["rate_max"],
+          "policy_rate_min": info.policy_rate["rate_min"],
+          "divergence": info.divergence,
+          "trace_decay": info.trace_decay,
+        }
+      )
+    )(env_state.reward, info)
+    return jax.vmap(_bookkeeping)(carry, agent_state, env_state, ahead, key, row, end, active)
+
+  def _bookkeeping(carry, agent_state, env_state, ahead, key, row, end, active):
     current = carry.current + row
     length = current[_FIELD["length"]]
     # Episode means of the per-step diagnostics; the return and length stay sums.
@@ -173,7 +191,6 @@ def make_train(config: StudyConfig) -> Trainer:
     )
 
   init = jax.vmap(init_one)
-  step_all = jax.vmap(step_one)
 
   def scan_steps(carry: AgentCarry, specs: AgentSpec, n_steps: int) -> AgentCarry:
     def body(c, _):
@@ -221,3 +238,27 @@ def make_train(config: StudyConfig) -> Trainer:
     evaluate=evaluate,
     max_steps=max_steps,
   )
+
+
+def agent_sharding(n_agents: int, devices: Sequence[jax.Device] | None = None) -> NamedSharding:
+  """Shards a leading agent axis over the devices: one program, each device its agents.
+
+  Every array of a study (the seeds, the `AgentSpec`s, the carry, the test scores) has
+  the agents on its leading axis, so one `NamedSharding` serves as the `in_shardings`
+  and `out_shardings` of `init`, `run_chunk` and `evaluate`. The agents are independent:
+  the only cross-device value is whether any episode ended (`EpisodicEnv.step_many`),
+  and the numbers are those of one device. The agents are split over the largest number
+  of the devices that divides their count. On a CPU, more than one device needs
+  `XLA_FLAGS=--xla_force_host_platform_device_count=N` before JAX starts (the CLI sets it
+  to the number of cores).
+
+  Args:
+    n_agents: the length of the agent axis.
+    devices: the devices to use; default `jax.devices()`.
+  """
+  devices = list(jax.devices() if devices is None else devices)
+  if n_agents < 1 or not devices:
+    raise ValueError(f"need at least one agent and one device, got {n_agents} and {devices}")
+  count = max(d for d in range(1, len(devices) + 1) if n_agents % d == 0)
+  mesh = Mesh(np.array(devices[:count]), ("agents",))
+  return NamedSharding(mesh, PartitionSpec("agents"))

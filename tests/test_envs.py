@@ -87,3 +87,23 @@ def test_same_key_same_rollout():
   for _ in range(3):
     a, b = step(a, jnp.full((2, 1), 0.3)), step(b, jnp.full((2, 1), 0.3))
   np.testing.assert_array_equal(a.obs, b.obs)
+
+
+def test_step_many_is_the_vmapped_step_with_resets_only_when_an_episode_ends():
+  # Cart-pole under full pushes: terminations at different times and truncations at 7.
+  env = make_env("cartpole", backend="generalized", episode_length=7)
+  states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(5), 6))
+  actions = jnp.linspace(-1.0, 1.0, 6)[:, None]
+
+  def roll(step):
+    def body(s, _):
+      s = step(s, actions)
+      return s, (s.obs, s.final_obs, s.reward, s.terminated, s.truncated, s.episode_step)
+
+    return jax.lax.scan(body, states, None, length=40)[1]
+
+  many = jax.jit(lambda: roll(env.step_many))()
+  vmapped = jax.jit(lambda: roll(jax.vmap(env.step)))()
+  assert float(many[3].sum()) > 0 and float(many[4].sum()) > 0  # both kinds of ending
+  for a, b in zip(many, vmapped, strict=True):
+    np.testing.assert_array_equal(a, b)

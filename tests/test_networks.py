@@ -1,5 +1,7 @@
 """The value and policy networks (docs/algorithm.md §2)."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -61,3 +63,27 @@ def test_parameter_trees_vmap_over_agents():
   out = jax.vmap(lambda p: net.apply({"params": p}, jnp.ones((2, 3))))(params)
   assert out.shape == (4, 2)
   assert float(jnp.std(out[:, 0])) > 0  # different seeds, different networks
+
+
+def test_dense_gradients_are_autodiffs_for_one_input_and_for_a_batch():
+  from experiments.networks import dense
+
+  key_x, key_w, key_b, key_g = jax.random.split(jax.random.PRNGKey(3), 4)
+  kernel = jax.random.normal(key_w, (5, 3))
+  bias = jax.random.normal(key_b, (3,))
+  for shape in [(5,), (4, 5), (2, 3, 5)]:
+    x = jax.random.normal(key_x, shape)
+    probe = jax.random.normal(key_g, (*shape[:-1], 3))
+    loss = lambda f, x, w, b, probe=probe: jnp.sum(jnp.sin(f(x, w, b)) * probe)
+    ours = jax.grad(functools.partial(loss, dense), argnums=(0, 1, 2))(x, kernel, bias)
+    plain = jax.grad(functools.partial(loss, lambda x, w, b: x @ w + b), argnums=(0, 1, 2))(
+      x, kernel, bias
+    )
+    for a, b in zip(ours, plain, strict=True):
+      np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(dense(x, kernel, bias), x @ kernel + bias, rtol=1e-6)
+  # Under vmap (the trainer's agents) the one-input rule is batched as it should be.
+  xs = jax.random.normal(key_x, (6, 5))
+  per = jax.vmap(jax.grad(lambda x: jnp.sum(dense(x, kernel, bias) ** 2)))(xs)
+  ref = jax.vmap(jax.grad(lambda x: jnp.sum((x @ kernel + bias) ** 2)))(xs)
+  np.testing.assert_allclose(per, ref, rtol=1e-5)

@@ -1,0 +1,72 @@
+"""The training program computes what it computed before its speed work, on one device and
+sharded over two (tests/reference_run.py says how the reference was recorded)."""
+
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from experiments.xla_flags import apply_cpu_flags, cpu_flags
+
+HERE = Path(__file__).parent
+RECORDED = json.loads((HERE / "data" / "reference_run.json").read_text())
+
+
+def _load_reference_module():
+  spec = importlib.util.spec_from_file_location("reference_run", HERE / "reference_run.py")
+  module = importlib.util.module_from_spec(spec)
+  spec.loader.exec_module(module)
+  return module
+
+
+def _assert_matches_recorded(run: dict, rtol: float = 1e-6) -> None:
+  # On one device the parameters, targets and environments are bit-for-bit those of the
+  # recorded run; the log's divergence column is computed another way now ((1 - tau_i)
+  # |theta - phi| from the update's own reduction), which differs by float rounding.
+  assert run["episodes"] == RECORDED["episodes"]
+  for name in ("params_abs_sum", "target_abs_sum"):
+    np.testing.assert_allclose(run[name], RECORDED[name], rtol=rtol, err_msg=name)
+  np.testing.assert_allclose(run["obs"], RECORDED["obs"], rtol=100 * rtol, atol=100 * rtol)
+  np.testing.assert_allclose(run["log_sum"], RECORDED["log_sum"], rtol=max(1e-5, 100 * rtol))
+
+
+def test_one_device_matches_the_recorded_run():
+  run = _load_reference_module().run()
+  _assert_matches_recorded(run)
+
+
+def test_agents_sharded_over_two_cpu_devices_match_the_recorded_run():
+  # The CLI's CPU flags (two devices, region-analysis copy insertion).
+  env = dict(os.environ, JAX_PLATFORMS="cpu")
+  env.pop("XLA_FLAGS", None)
+  apply_cpu_flags(env, cores=2)
+  out = subprocess.run(
+    [sys.executable, str(HERE / "reference_run.py"), "--sharded"],
+    capture_output=True,
+    text=True,
+    env=env,
+    cwd=HERE.parent,
+    timeout=600,
+  )
+  if out.returncode != 0:
+    pytest.fail(out.stderr[-3000:])
+  run = json.loads(out.stdout.strip().splitlines()[-1])
+  assert run["devices"] == 2
+  # Partitioned, XLA fuses and orders some float operations differently: rounding-level
+  # differences (measured: 1.8e-6 relative in one agent's parameters after 300 steps).
+  _assert_matches_recorded(run, rtol=1e-5)
+
+
+def test_cpu_flags_keep_what_the_caller_set():
+  env = {"XLA_FLAGS": "--xla_force_host_platform_device_count=8 --xla_dump_to=/tmp/x"}
+  flags = apply_cpu_flags(env, cores=2)
+  assert "--xla_force_host_platform_device_count=8" in flags
+  assert "device_count=2" not in flags
+  assert "--xla_dump_to=/tmp/x" in flags
+  assert "--xla_cpu_copy_insertion_use_region_analysis=true" in flags
+  assert apply_cpu_flags({}, cores=3).split() == [f"--{k}={v}" for k, v in cpu_flags(3).items()]
