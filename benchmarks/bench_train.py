@@ -16,6 +16,7 @@ and where one step's time goes (each part alone, one device).
   python benchmarks/bench_train.py [--task ant] [--seeds 10] [--steps 200] [--cpu-devices N]
   python benchmarks/bench_train.py --scaling 8,40,160,640   # cost against the agent count
   python benchmarks/bench_train.py --grid                   # the paper's full grid, per task
+  python benchmarks/bench_train.py --packed-state           # learning passes: pytree vs packed
 
 Before JAX starts it sets the CPU flags the CLI sets (experiments/xla_flags.py), with
 `--cpu-devices` (default: the number of cores) XLA's host device count; a flag that
@@ -48,6 +49,7 @@ import dataclasses  # noqa: E402
 import datetime  # noqa: E402
 import platform  # noqa: E402
 import time  # noqa: E402
+from pathlib import Path  # noqa: E402
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -128,7 +130,8 @@ def time_training(config: StudyConfig, steps: int, devices=None, reps: int = 3) 
     "rate": n_agents * steps / float(np.median(times)),
     "compile_s": compile_s,
     "carry_bytes": carry_bytes,
-    # Arguments (the carry, donated: the outputs reuse them) plus XLA's temporaries.
+    # Per device: its share of the arguments (the carry, donated: the outputs reuse them)
+    # plus XLA's temporaries.
     "peak_bytes": (memory.argument_size_in_bytes + memory.temp_size_in_bytes)
     if memory is not None
     else float("nan"),
@@ -335,34 +338,48 @@ def main_scaling(args) -> None:
   print(header())
   print(f"task {rows[0][2]['config'].task.task}, agents over up to {len(jax.devices())} devices")
   print("| agents | devices | steps per call | agent-steps/s | ms per step | carry MB |"
-        " peak MB (arguments + XLA temporaries) | compile s |")  # fmt: skip
+        " peak MB per device (its arguments + XLA temporaries) | compile s |")  # fmt: skip
   print("|---:|---:|---:|---:|---:|---:|---:|---:|")
   for n, steps, r in rows:
     print(f"| {n} | {r['devices']} | {steps} | {r['rate']:,.0f} | {1e3 * n / r['rate']:.1f} |"
           f" {r['carry_bytes'] / 1e6:,.0f} | {r['peak_bytes'] / 1e6:,.0f} |"
           f" {r['compile_s']:.1f} |")  # fmt: skip
   if args.plot:
-    import matplotlib
+    csv = Path(args.plot).with_suffix(".csv")
+    lines = ["agents,devices,steps_per_call,agent_steps_per_s,carry_bytes,peak_bytes_per_device"]
+    lines += [
+      f"{n},{r['devices']},{steps},{r['rate']:.1f},{r['carry_bytes']},{r['peak_bytes']}"
+      for n, steps, r in rows
+    ]
+    csv.write_text("\n".join(lines) + "\n")
+    plot_scaling(csv, Path(args.plot), rows[0][2]["config"].task.task)
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
-    fig, (ax_rate, ax_mem) = plt.subplots(1, 2, figsize=(9, 3.4))
-    agents = [n for n, _, _ in rows]
-    ax_rate.plot(agents, [r["rate"] for _, _, r in rows], "o-")
-    ax_rate.set(xscale="log", xlabel="agents", ylabel="agent-steps/s", title="throughput")
-    ax_mem.plot(agents, [r["peak_bytes"] / 1e9 for _, _, r in rows], "o-", label="peak")
-    ax_mem.plot(agents, [r["carry_bytes"] / 1e9 for _, _, r in rows], "s--", label="carry")
-    ax_mem.set(xscale="log", yscale="log", xlabel="agents", ylabel="GB", title="memory")
-    ax_mem.legend()
-    for ax in (ax_rate, ax_mem):
-      ax.set_xticks(agents, [str(a) for a in agents])
-      ax.grid(alpha=0.3)
-    fig.suptitle(f"bench_train --scaling, {rows[0][2]['config'].task.task}, "
-                 f"{len(jax.devices())} CPU devices, {datetime.date.today()}")  # fmt: skip
-    fig.tight_layout()
-    fig.savefig(args.plot, dpi=120)
-    print(f"wrote {args.plot}", file=sys.stderr)
+def plot_scaling(csv: Path, out: Path, task: str) -> None:
+  """Draws `--scaling`'s figure from the CSV it wrote (`--replot CSV` redraws it)."""
+  import matplotlib
+
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt
+
+  table = np.genfromtxt(csv, delimiter=",", names=True)
+  agents = table["agents"].astype(int)
+  fig, (ax_rate, ax_mem) = plt.subplots(1, 2, figsize=(9, 3.4))
+  ax_rate.plot(agents, table["agent_steps_per_s"], "o-")
+  ax_rate.set(xscale="log", xlabel="agents", ylabel="agent-steps/s", title="throughput")
+  ax_rate.set_ylim(bottom=0)
+  ax_mem.plot(agents, table["peak_bytes_per_device"] / 1e9, "o-", label="peak per device")
+  ax_mem.plot(agents, table["carry_bytes"] / 1e9, "s--", label="carry (all agents)")
+  ax_mem.set(xscale="log", yscale="log", xlabel="agents", ylabel="GB", title="memory")
+  ax_mem.legend()
+  for ax in (ax_rate, ax_mem):
+    ax.set_xticks(agents, [str(a) for a in agents])
+    ax.grid(alpha=0.3)
+  devices = int(table["devices"].max())
+  fig.suptitle(f"bench_train --scaling, {task}, {devices} CPU devices")
+  fig.tight_layout()
+  fig.savefig(out, dpi=120)
+  print(f"wrote {out}", file=sys.stderr)
 
 
 def main_grid(args) -> None:
@@ -388,6 +405,65 @@ def main_grid(args) -> None:
   print(f"| all four | | | | | {total / 3600:.1f} h |")
 
 
+def main_packed_state(args) -> None:
+  """Traces + TLaProp + apply over pytree leaves against over one packed buffer per agent.
+
+  The work of the packed agent state: both traces, the three TLaProp moments and the
+  parameters as `tsoft_jax.PackedTree`s (every elementwise pass one kernel over the
+  buffer instead of one per leaf). On a packed buffer TLaProp sees one leaf, so its
+  t-momentum sum runs over the whole buffer instead of per leaf: the same passes, a
+  timing proxy. Also times what the networks would pay to read packed parameters
+  (`unpack`, then `pack` of the gradients) per step.
+  """
+  import optax
+
+  import tsoft_jax
+  from experiments import agent as agent_lib
+  from experiments import traces as traces_lib
+
+  config = resolved(study(args.task, args.backend, args.seeds))
+  trainer = make_train(config)
+  networks, n_agents = trainer.networks, len(config.grid)
+  optimizer = agent_lib.make_optimizer(config.optimizer)
+  keys = jax.random.split(jax.random.PRNGKey(0), n_agents)
+  obs_size = trainer.env.observation_size
+  params = jax.vmap(lambda k: agent_lib.init_agent(k, networks, optimizer, obs_size, 0.5).params)(
+    keys
+  )
+  layout = tsoft_jax.PackedLayout.from_tree(jax.tree.map(lambda x: x[0], params))
+  packed = jax.vmap(layout.pack)(params)
+
+  def learn(state):
+    params, opt_state, traces = state
+    grads = jax.tree.map(lambda p: 1e-3 * p, params)  # a stand-in gradient
+    traces, replacing, _ = traces_lib.update_traces(
+      traces, grads, jnp.float32(0.01), gamma=0.99, lambda1=0.5, lambda2=0.95, kappa=10.0
+    )
+    step = jax.tree.map(lambda r: 0.3 * r, replacing)
+    updates, opt_state = optimizer.update(step, opt_state, params)
+    return optax.apply_updates(params, updates), opt_state, traces
+
+  def in_scan(fn, steps=50):
+    return jax.jit(lambda c: jax.lax.scan(lambda c, _: (fn(c), None), c, None, length=steps)[0])
+
+  def start(p):
+    return jax.vmap(lambda q: (q, optimizer.init(q), traces_lib.init_traces(q)))(p)
+
+  pytree_ms = timed(in_scan(jax.vmap(learn)), (start(params),), 5, 50) * 1e3
+  packed_ms = timed(in_scan(jax.vmap(learn)), (start(packed),), 5, 50) * 1e3
+  round_trip = jax.vmap(lambda b: layout.pack(layout.unpack(b.buffer)).buffer * 1.0)
+  unpack_ms = timed(
+    in_scan(lambda b: tsoft_jax.PackedTree(round_trip(b), layout)), (packed,), 5, 50
+  ) * 1e3  # fmt: skip
+  print(header())
+  print(f"task {config.task.task}, {n_agents} agents, {layout.num_leaves} leaves per agent, "
+        f"{layout.rows} rows of {layout.width}")  # fmt: skip
+  print("| traces + TLaProp + apply, in a scan | ms per step |\n|---|---:|")
+  print(f"| over the pytree's leaves | {pytree_ms:.2f} |")
+  print(f"| over one packed buffer per agent | {packed_ms:.2f} |")
+  print(f"| reading packed parameters: unpack + pack per step | {unpack_ms:.2f} |")
+
+
 def main() -> None:
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   parser.add_argument("--task", default="ant")
@@ -401,17 +477,30 @@ def main() -> None:
     help="XLA host devices (read before JAX starts; default: the cores)",
   )
   parser.add_argument("--scaling", default=None, help="agent counts, e.g. 8,40,160,640")
-  parser.add_argument("--plot", default=None, help="with --scaling: save a figure here")
+  parser.add_argument(
+    "--plot", default=None, help="with --scaling: save a figure here (and its numbers as .csv)"
+  )
+  parser.add_argument("--replot", default=None, help="redraw --plot from a --scaling CSV")
   parser.add_argument("--grid", action="store_true", help="time the four tasks at 40 agents")
+  parser.add_argument(
+    "--packed-state",
+    action="store_true",
+    help="the learning passes over pytree leaves against a packed buffer",
+  )
   parser.add_argument(
     "--profile", action="store_true",
     help="also trace one chunk with jax.profiler and print the ops that take the most time",
   )  # fmt: skip
   args = parser.parse_args()
-  if args.scaling:
+  if args.replot:
+    plot_scaling(Path(args.replot), Path(args.plot or Path(args.replot).with_suffix(".png")),
+                 args.task)  # fmt: skip
+  elif args.scaling:
     main_scaling(args)
   elif args.grid:
     main_grid(args)
+  elif args.packed_state:
+    main_packed_state(args)
   else:
     main_report(args)
 

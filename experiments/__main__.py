@@ -21,7 +21,7 @@ apply_cpu_flags()
 
 import tsoft_jax  # noqa: E402
 
-# The README's default study: sized to finish in about 10 minutes on a 2-core CPU.
+# The README's default study: sized to finish within 10 minutes on a 2-core CPU (5 min measured).
 DEFAULT_EPISODES = 20
 DEFAULT_SEEDS = 10
 PAPER_TASKS = ("swingup", "double_pendulum", "halfcheetah", "ant")

@@ -70,3 +70,16 @@ def test_cpu_flags_keep_what_the_caller_set():
   assert "--xla_dump_to=/tmp/x" in flags
   assert "--xla_cpu_copy_insertion_use_region_analysis=true" in flags
   assert apply_cpu_flags({}, cores=3).split() == [f"--{k}={v}" for k, v in cpu_flags(3).items()]
+
+
+def test_agent_sharding_on_one_device_and_a_bad_count():
+  import jax
+
+  from experiments.train import agent_sharding
+
+  one = jax.devices()[:1]
+  sharding = agent_sharding(7, devices=one)
+  assert sharding.mesh.devices.size == 1
+  assert sharding.spec == jax.sharding.PartitionSpec("agents")
+  with pytest.raises(ValueError, match="at least one agent"):
+    agent_sharding(0, devices=one)
