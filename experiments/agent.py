@@ -194,7 +194,7 @@ class Gradients(NamedTuple):
   """What the first half of a step (`online_gradients`) hands to the second (`learn`).
 
   The raw gradients and the per-agent scalars that scale them: `learn` reads nothing else
-  of the networks' forward passes (`benchmarks/bench_train.py` times the halves apart).
+  of the networks' forward passes, so the halves can be run, replaced or timed apart.
   """
 
   value_grad: Any  # dV_theta(s)/dtheta

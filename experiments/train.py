@@ -163,9 +163,9 @@ def make_train(config: StudyConfig) -> Trainer:
         }
       )
     )(env_state.reward, info)
-    return jax.vmap(_bookkeeping)(carry, agent_state, env_state, ahead, key, row, end, active)
+    return jax.vmap(bookkeep_one)(carry, agent_state, env_state, ahead, key, row, end, active)
 
-  def _bookkeeping(carry, agent_state, env_state, ahead, key, row, end, active):
+  def bookkeep_one(carry, agent_state, env_state, ahead, key, row, end, active):
     current = carry.current + row
     length = current[_FIELD["length"]]
     # Episode means of the per-step diagnostics; the return and length stay sums.
@@ -246,8 +246,11 @@ def agent_sharding(n_agents: int, devices: Sequence[jax.Device] | None = None) -
   Every array of a study (the seeds, the `AgentSpec`s, the carry, the test scores) has
   the agents on its leading axis, so one `NamedSharding` serves as the `in_shardings`
   and `out_shardings` of `init`, `run_chunk` and `evaluate`. The agents are independent:
-  the only cross-device value is whether any episode ended (`EpisodicEnv.step_many`),
-  and the numbers are those of one device. The agents are split over the largest number
+  the only cross-device value is whether any episode ended (`EpisodicEnv.step_many`).
+  The numbers are one device's to float rounding per step (the partitioned kernels round
+  a few operations differently, which over a long run grows into another sample of the
+  same study: compare runs made on the same number of devices). The agents are split over
+  the largest number
   of the devices that divides their count. On a CPU, more than one device needs
   `XLA_FLAGS=--xla_force_host_platform_device_count=N` before JAX starts (the CLI sets it
   to the number of cores).

@@ -10,8 +10,10 @@ Measured on the 2-core CPU (benchmarks/bench_train.py, benchmarks/RESULTS.md):
   loop-carried buffers a step may update in place; without it XLA:CPU copies the traces
   and a target's kernels on every step.
 
-Neither changes a number beyond float rounding (tests/test_reference_run.py). Flags that
-XLA_FLAGS already names are left as the caller set them.
+Neither changes a number beyond float rounding per step (tests/test_reference_run.py); on
+one device the results are bit-for-bit those without the flags, on several they are another
+sample of the same study over a long run (benchmarks/RESULTS.md). Flags that XLA_FLAGS already
+names are left as the caller set them.
 """
 
 from __future__ import annotations
