@@ -14,12 +14,14 @@ import sys
 from pathlib import Path
 
 # Before any import of jax: one XLA CPU device per core, and in-place loop buffers
-# (experiments/xla_flags.py says why, with the measurements).
+# (experiments/xla_flags.py says why, with the measurements) -- for `python -m experiments`
+# only, not for a process that imports this module (a test session keeps its one device).
 from experiments.xla_flags import apply_cpu_flags
 
-apply_cpu_flags()
+if __name__ == "__main__":
+  apply_cpu_flags()
 
-import tsoft_jax  # noqa: E402
+import tsoft_jax
 
 # The README's default study: sized to finish within 10 minutes on a 2-core CPU (5 min measured).
 DEFAULT_EPISODES = 20
