@@ -93,7 +93,7 @@ def test_step_many_is_the_vmapped_step_with_resets_only_when_an_episode_ends():
   # Cart-pole under full pushes: terminations at different times and truncations at 7.
   env = make_env("cartpole", backend="generalized", episode_length=7)
   states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(5), 6))
-  actions = jnp.linspace(-1.0, 1.0, 6)[:, None]
+  actions = jnp.array([-1.0, -0.05, 0.0, 0.0, 0.05, 1.0])[:, None]
 
   def roll(step):
     def body(s, _):
