@@ -311,7 +311,7 @@ def learn(
     method.nu,
     return_diagnostics=True,
   )
-  # The divergence after the update, from the update's own reduction: per leaf,
+  # The divergence after the update, from the update's diagnostics (on its inputs): per leaf,
   # theta - phi' = (1 - tau_i)(theta - phi), with tau_i = 0 on a step that does not update.
   # (Reading phi' again would be another pass, and makes XLA copy phi on every step.)
   updated = jnp.mod(n_updates, method.period) == 0

@@ -27,7 +27,7 @@ def _load_reference_module():
 def _assert_matches_recorded(run: dict, rtol: float = 1e-6) -> None:
   # On one device the parameters, targets and environments are bit-for-bit those of the
   # recorded run; the log's divergence column is computed another way now ((1 - tau_i)
-  # |theta - phi| from the update's own reduction), which differs by float rounding.
+  # |theta - phi| from the update's diagnostics), which differs by float rounding.
   assert run["episodes"] == RECORDED["episodes"]
   for name in ("params_abs_sum", "target_abs_sum"):
     np.testing.assert_allclose(run[name], RECORDED[name], rtol=rtol, err_msg=name)
