@@ -54,7 +54,7 @@ from pathlib import Path  # noqa: E402
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-from bench_update import timed  # noqa: E402
+from bench_update import timed, timed_chunk  # noqa: E402
 
 from experiments.config import TASK_EPISODES, StudyConfig, TaskConfig  # noqa: E402
 from experiments.study import resolved  # noqa: E402
@@ -109,14 +109,7 @@ def time_training(config: StudyConfig, steps: int, devices=None, reps: int = 3) 
   start = time.perf_counter()
   compiled = jax.jit(trainer.run_chunk, donate_argnums=0, **kw).lower(carry, specs).compile()
   compile_s = time.perf_counter() - start
-  carry = compiled(carry, specs)
-  jax.block_until_ready(carry)
-  times = []
-  for _ in range(reps):
-    start = time.perf_counter()
-    carry = compiled(carry, specs)
-    jax.block_until_ready(carry)
-    times.append(time.perf_counter() - start)
+  seconds, carry = timed_chunk(compiled, carry, specs, reps)
   memory = compiled.memory_analysis()
   carry_bytes = sum(x.nbytes for x in jax.tree.leaves(carry))
   return {
@@ -127,7 +120,7 @@ def time_training(config: StudyConfig, steps: int, devices=None, reps: int = 3) 
     "compiled": compiled,
     "sharding": sharding,
     "devices": len(sharding.mesh.devices.flat),
-    "rate": n_agents * steps / float(np.median(times)),
+    "rate": n_agents * steps / seconds,
     "compile_s": compile_s,
     "carry_bytes": carry_bytes,
     # Per device: its share of the arguments (the carry, donated: the outputs reuse them)

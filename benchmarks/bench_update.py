@@ -131,6 +131,22 @@ def timed_donated(fn, online, carry, reps: int) -> float:
   return float(np.median(times))
 
 
+def timed_chunk(compiled, carry, specs, reps: int = 3):
+  """Median seconds of a compiled, donating `compiled(carry, specs) -> carry`, after a warm-up.
+
+  The carry is threaded through the calls (it is donated). Returns `(seconds, carry)`.
+  """
+  carry = compiled(carry, specs)
+  jax.block_until_ready(carry)
+  times = []
+  for _ in range(reps):
+    start = time.perf_counter()
+    carry = compiled(carry, specs)
+    jax.block_until_ready(carry)
+    times.append(time.perf_counter() - start)
+  return float(np.median(times)), carry
+
+
 def run_case(name: str, online, agents: int | None, reps: int) -> list[dict]:
   target = jax.tree.map(lambda x: x + 0.01, online)
   state = tsoft_jax.init_tsoft_state(target, TAU)

@@ -31,7 +31,7 @@ if __name__ == "__main__":
     apply_cpu_flags()
 
 import jax
-import numpy as np
+from bench_update import timed_chunk
 
 from experiments.config import StudyConfig, TaskConfig
 from experiments.study import resolved
@@ -62,15 +62,7 @@ def main() -> None:
   start = time.perf_counter()
   run = jax.jit(trainer.run_chunk, donate_argnums=0, **kw).lower(carry, specs).compile()
   compile_s = time.perf_counter() - start
-  carry = run(carry, specs)
-  jax.block_until_ready(carry)
-  times = []
-  for _ in range(3):
-    start = time.perf_counter()
-    carry = run(carry, specs)
-    jax.block_until_ready(carry)
-    times.append(time.perf_counter() - start)
-  seconds = float(np.median(times))
+  seconds, _ = timed_chunk(run, carry, specs)
   hlo = run.as_text()
   per = n_agents // devices
   big = rf"f32\[{per},100,100\]"
