@@ -3,7 +3,11 @@
 python -m experiments run --task swingup --methods none,hard,soft,t-soft --seeds 10 --out DIR
 python -m experiments plot DIR
 python -m experiments report DIR
-python -m experiments reproduce --out DIR [--budget-scale 0.1]
+python -m experiments reproduce --out DIR [--budget-scale 0.1] [--max-steps N]
+
+plot and report also take a folder of studies (reproduce's --out, one subfolder per study):
+they draw the paper's Figs. 4-7 over the subfolders named after their task, and report
+writes the combined summary.md of all subfolders.
 """
 
 from __future__ import annotations
@@ -71,6 +75,9 @@ def _study_args(p: argparse.ArgumentParser) -> None:
   p.add_argument("--hidden-units", type=_positive_int, default=100, help="N (paper: 100)")
   p.add_argument("--chunk-steps", type=_positive_int, default=5000,
                  help="env steps per compiled chunk (a checkpoint after each)")  # fmt: skip
+  p.add_argument("--max-steps", type=_positive_int, default=None,
+                 help="cap each agent's learning steps (it stops at its episodes or at this"
+                 " many steps, whichever comes first; default: no cap)")  # fmt: skip
   p.add_argument("--test-episodes", type=_positive_int, default=50)
   p.add_argument("--policy-regularizer", choices=("ppo-rpe", "signed-clip"), default="ppo-rpe")
   p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -97,9 +104,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="rerun a config.json's study (other study flags are ignored)")  # fmt: skip
   _study_args(run)
 
-  plot = sub.add_parser("plot", help="(re)draw a finished study's figures")
+  plot = sub.add_parser(
+    "plot", help="(re)draw a study's figures, or a folder of studies' Figs. 4-7"
+  )
   plot.add_argument("dir", type=Path)
-  report = sub.add_parser("report", help="(re)write a finished study's summary.md")
+  report = sub.add_parser(
+    "report", help="(re)write a study's summary.md, or a folder of studies' summary and figures"
+  )
   report.add_argument("dir", type=Path)
 
   rep = sub.add_parser("reproduce", help="the paper's study: 4 tasks x 4 methods, task by task")
@@ -116,7 +127,7 @@ def _config(args, task: str, methods, episodes: int):
   from experiments.config import AgentConfig, NetworkConfig, StudyConfig, TaskConfig
 
   return StudyConfig(
-    task=TaskConfig(task, args.backend, args.episode_length, episodes),
+    task=TaskConfig(task, args.backend, args.episode_length, episodes, args.max_steps),
     methods=tuple(methods),
     seeds=args.seeds,
     network=NetworkConfig(hidden_layers=args.hidden_layers, hidden_units=args.hidden_units),
@@ -139,14 +150,21 @@ def main(argv: list[str] | None = None) -> int:
   from experiments import results
 
   if args.command in ("plot", "report"):
-    if not (args.dir / "scores.csv").exists():
+    if (args.dir / "scores.csv").exists():
+      if args.command == "plot":
+        written = results.write_figures(args.dir)
+      else:
+        written = [results.write_report(args.dir)]
+    elif args.dir.is_dir() and results.study_dirs(args.dir):
+      # A folder of studies (reproduce's): Figs. 4-7, and with report the combined summary.
+      written = results.write_collection_figures(args.dir) if results.task_dirs(args.dir) else []
+      if args.command == "report":
+        written.insert(0, results.write_collection_report(args.dir))
+    else:
       print(f"error: {args.dir} holds no finished study (no scores.csv)", file=sys.stderr)
       return 2
-    if args.command == "plot":
-      for path in results.write_figures(args.dir):
-        print(path)
-    else:
-      print(results.write_report(args.dir))
+    for path in written:
+      print(path)
     return 0
 
   from experiments import study
@@ -170,7 +188,6 @@ def main(argv: list[str] | None = None) -> int:
       if task not in TASK_EPISODES:
         print(f"error: unknown task {task!r}; valid: {', '.join(TASK_EPISODES)}", file=sys.stderr)
         return 2
-    lines = ["# Reproduction of the paper's study", ""]
     for task in tasks:
       episodes = max(1, round(TASK_EPISODES[task] * args.budget_scale))
       print(
@@ -179,9 +196,9 @@ def main(argv: list[str] | None = None) -> int:
       config = _config(args, task, tuple(tsoft_jax.PRESETS), episodes)
       outcome = study.run_study(config, args.out / task, progress=not args.quiet)
       _finish(Path(outcome["out_dir"]))
-      lines += [(args.out / task / "summary.md").read_text(), ""]
-    (args.out / "summary.md").write_text("\n".join(lines))
-    print(f"combined summary: {args.out / 'summary.md'}")
+    print(f"combined: {results.write_collection_report(args.out)}")
+    for path in results.write_collection_figures(args.out):
+      print(f"combined: {path}")
     return 0
   except study.StudyMismatchError as error:
     print(f"error: {error}", file=sys.stderr)

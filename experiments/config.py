@@ -59,16 +59,27 @@ class TaskConfig:
       (`experiments.envs.DEFAULT_BACKENDS`).
     episode_length: steps before an episode is truncated (the paper: 1000).
     episodes: the learning budget in episodes (Table 1); None for the task's default.
+    max_steps: an optional cap on each agent's learning steps: an agent stops learning
+      after `episodes` episodes or `max_steps` steps, whichever comes first (an episode
+      cut by the cap is not logged). None: no cap. For budgets that must fit a time
+      (the paper's budgets are in episodes; episode lengths vary with terminations).
   """
 
   task: str = struct.field(pytree_node=False, default="swingup")
   backend: str | None = struct.field(pytree_node=False, default=None)
   episode_length: int = struct.field(pytree_node=False, default=1000)
   episodes: int | None = struct.field(pytree_node=False, default=None)
+  max_steps: int | None = struct.field(pytree_node=False, default=None)
 
   @property
   def episode_budget(self) -> int:
     return TASK_EPISODES[self.task] if self.episodes is None else self.episodes
+
+  @property
+  def step_budget(self) -> int:
+    """Learning steps per agent at most: the cap, or the episodes at full length."""
+    full = self.episode_budget * self.episode_length
+    return full if self.max_steps is None else min(full, self.max_steps)
 
 
 @struct.dataclass
@@ -225,6 +236,8 @@ class StudyConfig:
         raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)}")
     if self.task.episode_budget < 1:
       raise ValueError(f"episodes must be a positive integer, got {self.task.episode_budget}")
+    if self.task.max_steps is not None and int(self.task.max_steps) < 1:
+      raise ValueError(f"max_steps must be a positive integer or None, got {self.task.max_steps}")
     validate_agent_config(self.agent)
 
   @property

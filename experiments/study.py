@@ -11,6 +11,7 @@ score = median return) and writes the results (`experiments.results`).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import json
@@ -91,6 +92,9 @@ def prepare_out_dir(config: StudyConfig, out_dir: Path) -> bool:
   has_checkpoint = (out_dir / CHECKPOINT_FILE).exists()
   if config_path.exists():
     existing = json.loads(config_path.read_text()).get("study")
+    # Fields added since the folder was written take their defaults.
+    with contextlib.suppress(KeyError, TypeError, ValueError):
+      existing = config_to_dict(config_from_dict(existing))
     if existing != wanted and (has_checkpoint or (out_dir / "scores.csv").exists()):
       raise StudyMismatchError(
         f"{out_dir} holds a different study (its {CONFIG_FILE} differs from this one); "
@@ -158,28 +162,30 @@ def _format_seconds(seconds: float) -> str:
 
 
 class Progress:
-  """A one-line progress bar: episodes done / total, agent-steps/s, elapsed, remaining."""
+  """A one-line progress bar: share of the budget done, episodes, agent-steps/s, times."""
 
-  def __init__(self, total_episodes: int, stream=sys.stderr, enabled: bool = True):
-    self.total = total_episodes
+  def __init__(self, stream=sys.stderr, enabled: bool = True):
     self.stream = stream
     self.enabled = enabled
     self.start = time.perf_counter()
     self.tty = hasattr(stream, "isatty") and stream.isatty()
 
-  def update(self, episodes: int, steps: int, start_episodes: int, start_steps: int) -> None:
+  def update(
+    self, done: float, episodes: int, steps: int, start_done: float, start_steps: int
+  ) -> None:
+    """`done`: the share of the study's budget done (0..1), now and at the start."""
     if not self.enabled:
       return
     elapsed = time.perf_counter() - self.start
     rate = (steps - start_steps) / elapsed if elapsed > 0 else 0.0
-    done_now = episodes - start_episodes
-    remaining = elapsed / done_now * (self.total - episodes) if done_now > 0 else float("nan")
+    done_now = done - start_done
+    remaining = elapsed / done_now * (1.0 - done) if done_now > 0 else float("nan")
     width = 30
-    filled = int(width * episodes / max(1, self.total))
+    filled = int(width * min(1.0, done))
     bar = "#" * filled + "-" * (width - filled)
     eta = _format_seconds(remaining) if np.isfinite(remaining) else "?"
     line = (
-      f"[{bar}] {episodes}/{self.total} episodes | {rate:,.0f} agent-steps/s |"
+      f"[{bar}] {100 * done:.0f}% | {episodes} episodes | {rate:,.0f} agent-steps/s |"
       f" elapsed {_format_seconds(elapsed)} | remaining {eta}"
     )
     self.stream.write(("\r" + line) if self.tty else (line + "\n"))
@@ -246,16 +252,20 @@ def run_study(
     carry, chunks = load_checkpoint(out_dir, carry)
     carry = jax.device_put(carry, sharding)
   budget = config.task.episode_budget
-  total = len(config.grid) * budget
+  max_steps = config.task.step_budget
   max_total_chunks = -(-trainer.max_steps // config.chunk_steps)
 
   def counts(c):
+    # An agent is done after its episode budget or its step cap, whichever comes first.
     episodes = np.minimum(np.asarray(c.episodes), budget)
-    return int(episodes.sum()), int(np.asarray(c.steps).sum()), bool(np.all(episodes >= budget))
+    steps = np.asarray(c.steps)
+    share = np.maximum(episodes / budget, np.minimum(steps, max_steps) / max_steps)
+    finished = (episodes >= budget) | (steps >= max_steps)
+    return float(share.mean()), int(episodes.sum()), int(steps.sum()), bool(finished.all())
 
-  episodes, steps, done = counts(carry)
-  bar = Progress(total, enabled=progress)
-  start_episodes, start_steps = episodes, steps
+  share, episodes, steps, done = counts(carry)
+  bar = Progress(enabled=progress)
+  start_share, start_steps = share, steps
   calls = 0
   try:
     while not done and chunks < max_total_chunks:
@@ -265,8 +275,8 @@ def run_study(
       chunks += 1
       calls += 1
       save_checkpoint(out_dir, carry, chunks)
-      episodes, steps, done = counts(carry)
-      bar.update(episodes, steps, start_episodes, start_steps)
+      share, episodes, steps, done = counts(carry)
+      bar.update(share, episodes, steps, start_share, start_steps)
   except KeyboardInterrupt:
     bar.close()
     print(

@@ -82,6 +82,7 @@ def make_train(config: StudyConfig) -> Trainer:
   env = make_env(config.task.task, config.task.backend, config.task.episode_length)
   networks = agent_lib.make_networks(env.action_size, config.network)
   budget = config.task.episode_budget
+  max_steps = config.task.step_budget
   n_fields = len(LOG_FIELDS)
   low, high = env.action_low, env.action_high
 
@@ -117,7 +118,7 @@ def make_train(config: StudyConfig) -> Trainer:
     # A finished agent is frozen: its networks, targets, counters, log and environment stop
     # changing. Its optimiser and trace buffers, never read again, are not masked: a select
     # over them would cost a pass over the whole state on every step.
-    active = carry.episodes < budget
+    active = (carry.episodes < budget) & (carry.steps < max_steps)
     key, key_act = jax.vmap(jax.random.split, out_axes=1)(carry.key)
     env_state = env.step_many(carry.env, distributions.to_env_action(carry.action, low, high))
     end = jnp.maximum(env_state.terminated, env_state.truncated)
@@ -197,8 +198,6 @@ def make_train(config: StudyConfig) -> Trainer:
       return step_all(c, specs), None
 
     return jax.lax.scan(body, carry, None, length=n_steps)[0]
-
-  max_steps = budget * config.task.episode_length
 
   def run_chunk(carry: AgentCarry, specs: AgentSpec) -> AgentCarry:
     return scan_steps(carry, specs, config.chunk_steps)

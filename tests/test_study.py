@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from experiments import __main__ as cli
-from experiments import study
+from experiments import results, study
 
 TINY = [
     "--task", "swingup", "--backend", "generalized", "--methods", "none,t-soft", "--seeds", "2",
@@ -71,6 +71,32 @@ def test_resume_equals_uninterrupted(tmp_path):
   np.testing.assert_array_equal(done["scores"], whole["scores"])
 
 
+def test_a_step_cap_ends_every_agent_at_its_cap(tmp_path):
+  # Episodes of 10 steps, 5 of them budgeted, capped at 23 steps: two logged episodes each,
+  # the third cut by the cap (not logged), and the study is finished and tested.
+  out = tmp_path / "capped"
+  argv = ["run", *TINY, "--out", str(out)]
+  argv[argv.index("--episodes") + 1] = "5"
+  assert cli.main([*argv, "--max-steps", "23"]) == 0
+  rows = results.read_csv(out / "episodes.csv")
+  assert len(rows) == 4 * 2 and {r["length"] for r in rows} == {"10"}
+  assert len(results.read_csv(out / "scores.csv")) == 4
+  config = json.loads((out / "config.json").read_text())
+  assert config["study"]["task"]["max_steps"] == 23
+  # A folder written before the cap existed (no max_steps in its config.json) still matches.
+  del config["study"]["task"]["max_steps"]
+  (out / "config.json").write_text(json.dumps(config))
+  assert cli.main([*argv, "--max-steps", "23"]) == 2  # another study: the cap differs
+  before = read(out / "scores.csv")
+  plain = tmp_path / "plain"
+  assert cli.main(["run", *TINY, "--out", str(plain)]) == 0
+  config = json.loads((plain / "config.json").read_text())
+  del config["study"]["task"]["max_steps"]
+  (plain / "config.json").write_text(json.dumps(config))
+  assert cli.main(["run", *TINY, "--out", str(plain)]) == 0
+  assert read(out / "scores.csv") == before
+
+
 def test_ctrl_c_leaves_a_usable_checkpoint(tmp_path, monkeypatch):
   config = tiny_config()
   whole = study.run_study(config, tmp_path / "whole", progress=False)
@@ -110,6 +136,7 @@ def test_a_different_study_in_the_folder_is_refused_untouched(tmp_path, capsys):
     (["run", "--task", "hopper"], "invalid choice"),
     (["run", "--backend", "bullet"], "invalid choice"),
     (["run", "--seeds", "0"], "positive integer"),
+    (["run", "--max-steps", "0"], "positive integer"),
     (["run", "--episodes", "-3"], "positive integer"),
     (["reproduce", "--budget-scale", "0"], "positive number"),
   ],
@@ -137,7 +164,9 @@ def test_reproduce_runs_task_by_task_into_one_folder(tmp_path):
   assert [row.split(",")[1] for row in scores[1:]] == ["none", "hard", "soft", "t-soft"]
   config = json.loads((tmp_path / "swingup" / "config.json").read_text())
   assert config["study"]["task"]["episodes"] == 2
-  assert "swingup: test scores" in (tmp_path / "summary.md").read_text()
+  assert "## swingup" in (tmp_path / "summary.md").read_text()
+  for name in ("fig4_learning_curves.png", "fig5_scores.png", "fig6_tau.png"):
+    assert (tmp_path / name).read_bytes()[:4] == b"\x89PNG", name
   # Resumable: a second call finds every task finished and changes nothing.
   before = read(tmp_path / "swingup" / "episodes.csv")
   assert cli.main(argv) == 0

@@ -1,0 +1,88 @@
+"""A folder of studies: the combined summary and the paper's Figs. 4-7, from CSVs alone."""
+
+import csv
+from collections import defaultdict
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from experiments import __main__ as cli
+from experiments import results
+from experiments.config import LOG_FIELDS
+
+SCORES = {"none": [0.0, 1.0, 2.0], "soft": [5.0, 6.0, 7.5], "t-soft": [8.0, 9.0, 9.5]}
+
+
+def fake_study(path, task, scores=SCORES, episodes=6, length=10):
+  path.mkdir(parents=True)
+  with open(path / "scores.csv", "w", newline="") as f:
+    writer = csv.writer(f)
+    writer.writerow(["task", "method", "seed", "test_median", "test_returns"])
+    for method, values in scores.items():
+      for seed, v in enumerate(values):
+        writer.writerow([task, method, seed, v, f"{v};{v}"])
+  rng = np.random.default_rng(0)
+  with open(path / "episodes.csv", "w", newline="") as f:
+    writer = csv.writer(f)
+    writer.writerow(results.EPISODE_COLUMNS)
+    for method, values in scores.items():
+      for seed in range(len(values)):
+        for e in range(episodes - seed):  # agents log different numbers of episodes
+          row = {name: rng.uniform(0.4, 0.6) for name in LOG_FIELDS}
+          row["length"] = length
+          writer.writerow([task, method, seed, e, *(row[n] for n in LOG_FIELDS)])
+
+
+def test_combined_summary_gives_each_study_its_scores_and_welch_p_values(tmp_path):
+  fake_study(tmp_path / "ant", "ant")
+  fake_study(tmp_path / "swingup", "swingup")
+  fake_study(tmp_path / "swingup_ablation", "swingup", {"none": [1.0, 2.0], "t-soft": [1.0, 2.0]})
+  assert [p.name for p in results.study_dirs(tmp_path)] == ["swingup", "ant", "swingup_ablation"]
+  assert [p.name for p in results.task_dirs(tmp_path)] == ["swingup", "ant"]
+  assert cli.main(["report", str(tmp_path)]) == 0
+  text = (tmp_path / "summary.md").read_text()
+  assert text.index("## swingup\n") < text.index("## ant\n") < text.index("## swingup_ablation")
+  p = stats.ttest_ind(SCORES["soft"], SCORES["t-soft"], equal_var=False).pvalue
+  mean, half = results.mean_ci(SCORES["soft"])
+  row = f"| soft | 3 | {mean:.2f} | ±{half:.2f} | {(mean - 0.0) / 9.5:.3f} |"
+  assert row in text and f"| {p:.3g} |" in text
+  # Identical scores: no difference at all, p = 1 (not a division by zero).
+  assert "| none | 2 | 1.50 |" in text and "| 1 |" in text
+  assert "5 logged episodes, 50 steps in them" in text  # (6 + 5 + 4) / 3 episodes of 10 steps
+  # tau_i only for the blending methods; the divergence against t-soft's, agent by agent.
+  assert "| t-soft | 0.5 | policy |" in text and "| soft | 0.5 | value |" in text
+  assert "| none | 1 |" not in text
+  rows = results.read_csv(tmp_path / "ant" / "episodes.csv")
+  per_agent = defaultdict(list)
+  for r in rows:
+    per_agent[r["method"], r["seed"]].append(float(r["divergence"]))
+  mean = {m: np.mean([np.mean(v) for (k, _), v in per_agent.items() if k == m]) for m in SCORES}
+  ant = text[text.index("## ant") : text.index("## swingup_ablation")]
+  assert f"| soft | {mean['soft']:.4g} |" in ant
+  assert f"| {mean['t-soft'] / mean['soft']:.3f} |" in ant
+  for name in results.COLLECTION_FIGURE_FILES:
+    data = (tmp_path / name).read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000, name
+
+
+def test_plot_draws_the_figures_of_a_folder_of_studies(tmp_path, capsys):
+  fake_study(tmp_path / "double_pendulum", "double_pendulum")
+  assert cli.main(["plot", str(tmp_path)]) == 0
+  printed = capsys.readouterr().out
+  assert "fig5_scores.png" in printed and not (tmp_path / "summary.md").exists()
+
+
+def test_welch_p_value_edge_cases():
+  assert np.isnan(results.welch_p_value([1.0], [2.0, 3.0]))
+  assert np.isnan(results.welch_p_value([1.0, 1.0], [1.0, 1.0]))
+  assert results.welch_p_value([0.0, 0.1, 0.2], [10.0, 10.1, 10.3]) < 1e-3
+
+
+def test_a_folder_without_studies_is_an_error(tmp_path, capsys):
+  (tmp_path / "empty").mkdir()
+  assert cli.main(["report", str(tmp_path)]) == 2
+  assert "no finished study" in capsys.readouterr().err
+  with pytest.raises(ValueError, match="no finished study named after its task"):
+    fake_study(tmp_path / "other", "swingup")
+    results.write_collection_figures(tmp_path)
