@@ -80,6 +80,8 @@ def _study_args(p: argparse.ArgumentParser) -> None:
                  " many steps, whichever comes first; default: no cap)")  # fmt: skip
   p.add_argument("--test-episodes", type=_positive_int, default=50)
   p.add_argument("--policy-regularizer", choices=("ppo-rpe", "signed-clip"), default="ppo-rpe")
+  p.add_argument("--target-eps", type=_positive_float, default=1e-8,
+                 help="t-soft's epsilon in w_i (eq. 8; the authors' code: 1e-8)")  # fmt: skip
   p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -131,7 +133,7 @@ def _config(args, task: str, methods, episodes: int):
     methods=tuple(methods),
     seeds=args.seeds,
     network=NetworkConfig(hidden_layers=args.hidden_layers, hidden_units=args.hidden_units),
-    agent=AgentConfig(policy_regularizer=args.policy_regularizer),
+    agent=AgentConfig(policy_regularizer=args.policy_regularizer, target_eps=args.target_eps),
     chunk_steps=args.chunk_steps,
     test_episodes=args.test_episodes,
   )

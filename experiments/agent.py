@@ -309,6 +309,7 @@ def learn(
     method.period,
     method.tau,
     method.nu,
+    eps=agent.target_eps,
     return_diagnostics=True,
   )
   # The divergence after the update, from the update's diagnostics (on its inputs): per leaf,

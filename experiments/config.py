@@ -134,6 +134,10 @@ class AgentConfig:
     beta_td: the TD regularisation gain (on |delta|).
     policy_regularizer: "ppo-rpe" (docs/algorithm.md §4.4, a reconstruction) or "signed-clip"
       (the co-author's code).
+    target_eps: the t-soft update's epsilon, w_i = (nu + 1) / (nu + Delta^2_i / (sigma^2_i +
+      eps)) (eq. 8; 1e-8 in the co-author's code). It is a floor under sigma^2_i: once the
+      leaves' Delta^2_i fall far below it, w_i -> (nu + 1) / nu and t-soft acts as the soft
+      update (docs/reproduction.md measured it so).
   """
 
   gamma: float = 0.99
@@ -143,6 +147,7 @@ class AgentConfig:
   ppo_epsilon: float = 0.1
   beta_de: float = 0.01
   beta_td: float = 0.01
+  target_eps: float = 1e-8
   policy_regularizer: str = struct.field(pytree_node=False, default="ppo-rpe")
 
 

@@ -188,6 +188,24 @@ def test_agent_hyperparameters_are_traced_per_agent():
   )
 
 
+def test_target_eps_reaches_the_tsoft_update():
+  # t-soft's epsilon is a floor under sigma^2: far above the leaves' Delta^2 it pins w_i at
+  # (nu + 1) / nu and tau_i at tau; far below, tau_i moves with Delta^2 / sigma^2.
+  config, _trainer, init, run_chunk = cartpole_trainer()
+  seeds, specs = config.agent_inputs()
+  assert config.grid[3] == ("t-soft", 1)
+  swept = specs._replace(agent=specs.agent.replace(target_eps=jnp.array([1e-8, 1e-8, 1e-8, 0.0])))
+  default_run = run_chunk(init(seeds, specs), specs)
+  swept_run = run_chunk(init(seeds, swept), swept)
+  same = lambda tree, i: jax.tree.map(lambda x: x[i], tree)
+  chex.assert_trees_all_equal(same(swept_run.agent, 2), same(default_run.agent, 2))
+
+  def spread(run):  # mean |tau_i - tau| over agent 3's leaves
+    return float(np.mean([np.abs(r[3] - 0.5) for r in jax.tree.leaves(run.agent.tsoft.rate)]))
+
+  assert spread(swept_run) > 2 * spread(default_run)
+
+
 def test_log_row_is_built_by_name():
   from experiments.train import log_row
 
