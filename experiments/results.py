@@ -227,7 +227,7 @@ def write_figures(out_dir: Path) -> list[Path]:
   ax.set(
     xlabel="episode",
     ylabel="mean|theta - phi| + mean|eta - zeta|",
-    title=f"{task}: divergence of the targets (episode means{smoothed})",
+    title=f"{task}: divergence of the targets\n(episode means{smoothed})",
   )
   ax.ticklabel_format(axis="y", style="sci", scilimits=(-2, 3))
   ax.legend()

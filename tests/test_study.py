@@ -195,3 +195,16 @@ def test_checkpoints_of_mjx_states_round_trip(tmp_path):
   other = jax.eval_shape(trainer.init, seeds[:2], jax.tree.map(lambda x: x[:2], methods))
   with pytest.raises(study.StudyMismatchError):
     study.load_checkpoint(tmp_path, other)
+
+
+def test_leaf_stats_reads_a_studys_checkpoint(tmp_path, capsys):
+  from experiments import leaf_stats
+
+  out = tmp_path / "study"
+  assert cli.main(["run", *TINY, "--out", str(out)]) == 0
+  assert leaf_stats.main([str(out)]) == 0
+  text = (out / "leaf_stats.md").read_text()
+  assert "## t-soft (tau = 0.5, nu = 1, eps = 1e-08)" in text and "## none" not in text
+  rows = [line for line in text.splitlines() if line.startswith("| `['value']['value']['kernel']`")]
+  assert len(rows) == 1 and rows[0].split(" | ")[1] == "8"  # the 8 hidden units
+  assert leaf_stats.main([str(tmp_path)]) == 2 and "no checkpoint" in capsys.readouterr().err
