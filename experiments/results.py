@@ -189,7 +189,7 @@ def write_figures(out_dir: Path) -> list[Path]:
   for method, curves in _curves(rows, "return").items():
     _band(ax, curves, method, window)
   ax.set(
-    xlabel="episode", ylabel="return", title=f"{task}: learning curves (mean, 95% CI{smoothed})"
+    xlabel="episode", ylabel="return", title=f"{task}: learning curves\n(mean, 95% CI{smoothed})"
   )
   ax.legend()
   paths.append(_save(fig, out_dir / FIGURE_FILES[0]))
