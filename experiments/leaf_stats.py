@@ -46,8 +46,14 @@ def leaf_table(out_dir: Path) -> str:
   opt = agent.opt_state
   momentum, v, v_max = (jax.tree.leaves(t) for t in (opt.momentum, opt.second_moment,
                                                       opt.second_moment_max))  # fmt: skip
+  skipped = sum(int(np.sum(x)) for x in jax.tree.leaves(agent.tsoft.skipped))
+  finite = all(bool(np.all(np.isfinite(x))) for x in jax.tree.leaves((agent.params, agent.target)))
   lines = [
     f"# {out_dir.name}: t-soft statistics per leaf after learning",
+    "",
+    f"Checks: every online and target parameter finite: {finite}; target-leaf updates skipped"
+    f" for a non-finite online leaf (all agents): {skipped}; non-finite values in the CSVs:"
+    f" {_non_finite_csv_values(out_dir)}.",
     "",
     "Medians over the method's agents [min, max]; x = Delta^2 / (sigma^2 + eps), w = (nu + 1)"
     " / (nu + x) (eq. 8), tau_i of the last update. The optimizer's side: mean |m| is TLaProp's"
@@ -84,6 +90,21 @@ def leaf_table(out_dir: Path) -> str:
       lines.append(f"| `{path}` | {flat.shape[1]} | " + " | ".join(cells) + " |")
     lines.append("")
   return "\n".join(lines)
+
+
+def _non_finite_csv_values(out_dir: Path) -> int:
+  import csv
+
+  count = 0
+  for name in ("episodes.csv", "scores.csv"):
+    if not (out_dir / name).exists():
+      continue
+    with open(out_dir / name, newline="") as f:
+      for row in csv.DictReader(f):
+        for key, value in row.items():
+          if key not in ("task", "method", "seed"):
+            count += sum(not math.isfinite(float(x)) for x in value.split(";"))
+  return count
 
 
 def _median_range(values: np.ndarray, fmt: str = ".2e") -> str:

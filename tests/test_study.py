@@ -205,6 +205,10 @@ def test_leaf_stats_reads_a_studys_checkpoint(tmp_path, capsys):
   assert leaf_stats.main([str(out)]) == 0
   text = (out / "leaf_stats.md").read_text()
   assert "## t-soft (tau = 0.5, nu = 1, eps = 1e-08)" in text and "## none" not in text
+  assert (
+    "parameter finite: True; target-leaf updates skipped for a non-finite online leaf (all"
+    " agents): 0; non-finite values in the CSVs: 0." in text.replace("\n", " ")
+  )
   rows = [line for line in text.splitlines() if line.startswith("| `['value']['value']['kernel']`")]
   assert len(rows) == 1 and rows[0].split(" | ")[1] == "8"  # the 8 hidden units
   assert leaf_stats.main([str(tmp_path)]) == 2 and "no checkpoint" in capsys.readouterr().err
