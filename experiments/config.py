@@ -167,6 +167,9 @@ def validate_agent_config(config: AgentConfig) -> None:
       raise ValueError(f"{name} must be in [0, 1], got {value}")
   if isinstance(config.kappa, int | float) and (math.isnan(config.kappa) or config.kappa < 0):
     raise ValueError(f"kappa must be >= 0, got {config.kappa}")
+  eps = config.target_eps
+  if isinstance(eps, int | float) and (math.isnan(eps) or eps < 0):
+    raise ValueError(f"target_eps must be >= 0, got {eps}")
 
 
 class AgentSpec(NamedTuple):

@@ -28,7 +28,7 @@ def test_paper_defaults():
 
 def test_static_fields_are_not_leaves_and_floats_are():
   assert jax.tree.leaves(NetworkConfig()) == [] and jax.tree.leaves(TaskConfig()) == []
-  assert len(jax.tree.leaves(AgentConfig())) == 7  # the regulariser's name is static
+  assert len(jax.tree.leaves(AgentConfig())) == 8  # the regulariser's name is static
   assert len(jax.tree.leaves(OptimizerConfig())) == 6
   # Sweepable floats trace under vmap while the static fields stay Python values.
   lrs = jax.numpy.array([1e-4, 3e-4])
@@ -44,5 +44,7 @@ def test_validation():
     validate_agent_config(AgentConfig(gamma=1.5))
   with pytest.raises(ValueError, match="kappa"):
     validate_agent_config(AgentConfig(kappa=-1.0))
+  with pytest.raises(ValueError, match="target_eps"):
+    validate_agent_config(AgentConfig(target_eps=-1e-8))
   with pytest.raises(AttributeError):
     AgentConfig().gamma = 0.5  # frozen
