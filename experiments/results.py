@@ -462,7 +462,8 @@ def write_collection_figures(root: Path) -> list[Path]:
             label = f"{method}, {network}"
             _band(ax, curves, label, window, color=METHOD_COLORS[method], style=style)
       ax.axhline(tsoft_jax.preset("t-soft").tau, color="k", lw=0.8, ls=":")
-      ax.set(title=f"{path.name}: {stat} of tau_i (moving average of {window})")
+      ax.set_title(f"{path.name}: {stat} of tau_i\n(moving average of {window})", fontsize=9)
+      ax.ticklabel_format(axis="y", useOffset=False)
     axes[-1, c].set(xlabel="episode")
   axes[0, 0].legend(fontsize=8)
   fig.suptitle("Update rates tau_i of the targets (episode means; mean over seeds, 95% CI)")
