@@ -23,7 +23,7 @@ import jax
 import numpy as np
 
 import tsoft_jax
-from experiments import study
+from experiments import results, study
 from experiments.config import CHECKPOINT_FILE, CONFIG_FILE
 from experiments.train import make_train
 
@@ -93,14 +93,10 @@ def leaf_table(out_dir: Path) -> str:
 
 
 def _non_finite_csv_values(out_dir: Path) -> int:
-  import csv
-
   count = 0
   for name in ("episodes.csv", "scores.csv"):
-    if not (out_dir / name).exists():
-      continue
-    with open(out_dir / name, newline="") as f:
-      for row in csv.DictReader(f):
+    if (out_dir / name).exists():
+      for row in results.read_csv(out_dir / name):
         for key, value in row.items():
           if key not in ("task", "method", "seed"):
             count += sum(not math.isfinite(float(x)) for x in value.split(";"))
