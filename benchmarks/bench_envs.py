@@ -18,10 +18,12 @@ import datetime
 import platform
 import time
 
+import _repo  # noqa: F401  (the checkout's root on sys.path: experiments/ is not installed)
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from experiments.compat import exit_if_unsupported
 from experiments.envs import BACKENDS, TASKS, make_env
 
 BATCHES = (1, 16, 40, 128)
@@ -88,6 +90,7 @@ def main() -> None:
   parser.add_argument("--backends", default=",".join(BACKENDS))
   parser.add_argument("--batches", default=",".join(map(str, BATCHES)))
   args = parser.parse_args()
+  exit_if_unsupported()  # one line, not a traceback from inside Brax
   print(
     f"# bench_envs  {datetime.date.today()}  {platform.node()}  jax {jax.__version__}"
     f"  devices {jax.devices()}"

@@ -27,6 +27,8 @@ from __future__ import annotations
 
 import sys
 
+import _repo  # noqa: F401  (the checkout's root on sys.path: experiments/ is not installed)
+
 
 def _early_cpu_flags(argv: list[str]) -> None:
   # Before jax is imported: the CPU device count is fixed when the backend starts.
@@ -56,6 +58,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 from bench_update import timed, timed_chunk  # noqa: E402
 
+from experiments.compat import exit_if_unsupported  # noqa: E402
 from experiments.config import TASK_EPISODES, StudyConfig, TaskConfig  # noqa: E402
 from experiments.study import resolved  # noqa: E402
 from experiments.train import agent_sharding, make_train  # noqa: E402
@@ -485,6 +488,8 @@ def main() -> None:
     help="also trace one chunk with jax.profiler and print the ops that take the most time",
   )  # fmt: skip
   args = parser.parse_args()
+  if not args.replot:
+    exit_if_unsupported()  # one line, not a traceback from inside Brax
   if args.replot:
     plot_scaling(Path(args.replot), Path(args.plot or Path(args.replot).with_suffix(".png")),
                  args.task)  # fmt: skip

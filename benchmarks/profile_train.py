@@ -22,6 +22,11 @@ import re
 import sys
 import time
 
+import _repo  # noqa: F401  (the checkout's root on sys.path: experiments/ is not installed)
+
+# Run from another worktree, that worktree's experiments/ is what it profiles.
+sys.path.insert(0, os.getcwd())
+
 if __name__ == "__main__":
   try:
     from experiments.xla_flags import apply_cpu_flags
@@ -33,12 +38,14 @@ if __name__ == "__main__":
 import jax
 from bench_update import timed_chunk
 
+from experiments.compat import exit_if_unsupported
 from experiments.config import StudyConfig, TaskConfig
 from experiments.study import resolved
 from experiments.train import make_train
 
 
 def main() -> None:
+  exit_if_unsupported()  # one line, not a traceback from inside Brax
   task = sys.argv[1] if len(sys.argv) > 1 else "ant"
   steps = 100
   config = resolved(

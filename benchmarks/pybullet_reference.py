@@ -22,6 +22,8 @@ from __future__ import annotations
 import argparse
 import json
 
+import _repo  # noqa: F401  (the checkout's root on sys.path: experiments/ is not installed)
+
 SWINGUP, DOUBLE = "InvertedPendulumSwingupBulletEnv-v0", "InvertedDoublePendulumBulletEnv-v0"
 
 
@@ -111,6 +113,9 @@ def main() -> None:
     with open(args.pybullet, "w") as f:
       json.dump(measure_pybullet(), f, indent=1)
   else:
+    from experiments.compat import exit_if_unsupported
+
+    exit_if_unsupported()
     with open(args.compare) as f:
       compare(json.load(f), args.backend)
 

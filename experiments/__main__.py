@@ -28,9 +28,8 @@ if __name__ == "__main__":
 import tsoft_jax
 
 # The README's default study: sized to finish within 10 minutes on a 2-core CPU (5 min measured).
+# Every other default is the config dataclasses' own (read from them below, not repeated).
 DEFAULT_EPISODES = 20
-DEFAULT_SEEDS = 10
-PAPER_TASKS = ("swingup", "double_pendulum", "halfcheetah", "ant")
 
 
 def _positive_int(text: str) -> int:
@@ -53,6 +52,16 @@ def _positive_float(text: str) -> float:
   return value
 
 
+def _non_negative_float(text: str) -> float:
+  try:
+    value = float(text)
+  except ValueError:
+    raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}") from None
+  if not value >= 0:
+    raise argparse.ArgumentTypeError(f"expected a number >= 0, got {value}")
+  return value
+
+
 def _methods(text: str) -> tuple[str, ...]:
   names = tuple(m.strip() for m in text.split(",") if m.strip())
   for name in names:
@@ -66,27 +75,38 @@ def _methods(text: str) -> tuple[str, ...]:
 
 
 def _study_args(p: argparse.ArgumentParser) -> None:
-  from experiments.config import BACKENDS
+  from experiments.config import (
+    BACKENDS,
+    POLICY_REGULARIZERS,
+    AgentConfig,
+    NetworkConfig,
+    StudyConfig,
+    TaskConfig,
+  )
 
-  p.add_argument("--seeds", type=_positive_int, default=DEFAULT_SEEDS, help="trials per method")
+  study, task, network, agent = StudyConfig(), TaskConfig(), NetworkConfig(), AgentConfig()
+  p.add_argument("--seeds", type=_positive_int, default=study.seeds, help="trials per method")
   p.add_argument("--backend", choices=BACKENDS, default=None, help="default: the task's")
-  p.add_argument("--episode-length", type=_positive_int, default=1000)
-  p.add_argument("--hidden-layers", type=_positive_int, default=5, help="L (paper: 5)")
-  p.add_argument("--hidden-units", type=_positive_int, default=100, help="N (paper: 100)")
-  p.add_argument("--chunk-steps", type=_positive_int, default=5000,
+  p.add_argument("--episode-length", type=_positive_int, default=task.episode_length)
+  p.add_argument("--hidden-layers", type=_positive_int, default=network.hidden_layers,
+                 help="L (paper: 5)")  # fmt: skip
+  p.add_argument("--hidden-units", type=_positive_int, default=network.hidden_units,
+                 help="N (paper: 100)")  # fmt: skip
+  p.add_argument("--chunk-steps", type=_positive_int, default=study.chunk_steps,
                  help="env steps per compiled chunk (a checkpoint after each)")  # fmt: skip
-  p.add_argument("--max-steps", type=_positive_int, default=None,
+  p.add_argument("--max-steps", type=_positive_int, default=task.max_steps,
                  help="cap each agent's learning steps (it stops at its episodes or at this"
                  " many steps, whichever comes first; default: no cap)")  # fmt: skip
-  p.add_argument("--test-episodes", type=_positive_int, default=50)
-  p.add_argument("--policy-regularizer", choices=("ppo-rpe", "signed-clip"), default="ppo-rpe")
-  p.add_argument("--target-eps", type=_positive_float, default=1e-8,
+  p.add_argument("--test-episodes", type=_positive_int, default=study.test_episodes)
+  p.add_argument("--policy-regularizer", choices=POLICY_REGULARIZERS,
+                 default=agent.policy_regularizer)  # fmt: skip
+  p.add_argument("--target-eps", type=_non_negative_float, default=agent.target_eps,
                  help="t-soft's epsilon in w_i (eq. 8; the authors' code: 1e-8)")  # fmt: skip
   p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def build_parser() -> argparse.ArgumentParser:
-  from experiments.config import TASKS
+  from experiments.config import PAPER_TASKS, TASKS, StudyConfig
 
   parser = argparse.ArgumentParser(
     prog="python -m experiments",
@@ -96,7 +116,7 @@ def build_parser() -> argparse.ArgumentParser:
 
   run = sub.add_parser("run", help="run (or resume) one study: methods x seeds on one task")
   run.add_argument("--task", choices=TASKS, default="swingup")
-  run.add_argument("--methods", type=_methods, default=tuple(tsoft_jax.PRESETS),
+  run.add_argument("--methods", type=_methods, default=StudyConfig().methods,
                    help="comma-separated: " + ",".join(tsoft_jax.PRESETS))  # fmt: skip
   run.add_argument("--episodes", type=_positive_int, default=DEFAULT_EPISODES,
                    help=f"learning episodes per agent (default {DEFAULT_EPISODES}; the paper:"
@@ -121,7 +141,6 @@ def build_parser() -> argparse.ArgumentParser:
                    help="scale the paper's episode budgets (e.g. 0.1)")  # fmt: skip
   rep.add_argument("--tasks", default=",".join(PAPER_TASKS))
   _study_args(rep)
-  rep.set_defaults(seeds=10)
   return parser
 
 
@@ -147,6 +166,8 @@ def _finish(out_dir: Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+  from experiments.config import StudyConfig
+
   args = build_parser().parse_args(argv)
   # plot and report read the CSVs only: they import no physics engine.
   from experiments import results
@@ -169,9 +190,13 @@ def main(argv: list[str] | None = None) -> int:
       print(path)
     return 0
 
-  from experiments import study
+  from experiments import compat
 
   try:
+    # One line, not a traceback from deep inside Brax, when MuJoCo and Brax do not fit.
+    compat.check_physics()
+    from experiments import study
+
     if args.command == "run":
       if args.config is not None:
         config = study.config_from_dict(json.loads(args.config.read_text())["study"])
@@ -183,29 +208,22 @@ def main(argv: list[str] | None = None) -> int:
       _finish(Path(outcome["out_dir"]))
       return 0
 
-    from experiments.config import TASK_EPISODES
+    from experiments.config import task_spec
 
-    tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
+    tasks = [task_spec(t.strip()).name for t in args.tasks.split(",") if t.strip()]
+    methods = StudyConfig().methods
     for task in tasks:
-      if task not in TASK_EPISODES:
-        print(f"error: unknown task {task!r}; valid: {', '.join(TASK_EPISODES)}", file=sys.stderr)
-        return 2
-    for task in tasks:
-      episodes = max(1, round(TASK_EPISODES[task] * args.budget_scale))
-      print(
-        f"== {task}: {len(tsoft_jax.PRESETS)} methods x {args.seeds} seeds x {episodes} episodes"
-      )
-      config = _config(args, task, tuple(tsoft_jax.PRESETS), episodes)
+      episodes = max(1, round(task_spec(task).episodes * args.budget_scale))
+      print(f"== {task}: {len(methods)} methods x {args.seeds} seeds x {episodes} episodes")
+      config = _config(args, task, methods, episodes)
       outcome = study.run_study(config, args.out / task, progress=not args.quiet)
       _finish(Path(outcome["out_dir"]))
     print(f"combined: {results.write_collection_report(args.out)}")
     for path in results.write_collection_figures(args.out):
       print(f"combined: {path}")
     return 0
-  except study.StudyMismatchError as error:
-    print(f"error: {error}", file=sys.stderr)
-    return 2
-  except ValueError as error:
+  except (ValueError, compat.UnsupportedPhysicsError) as error:
+    # ValueError: bad input or a folder holding another study (study.StudyMismatchError).
     print(f"error: {error}", file=sys.stderr)
     return 2
   except KeyboardInterrupt:

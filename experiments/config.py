@@ -23,30 +23,58 @@ from flax import struct
 
 import tsoft_jax
 
-# The tasks and Brax backends (`experiments.envs` builds them).
-TASKS = ("swingup", "double_pendulum", "halfcheetah", "ant", "cartpole")
 BACKENDS = ("generalized", "positional", "spring", "mjx")
-# Chosen by measuring physics throughput and stability on the 2-core CPU
-# (benchmarks/bench_envs.py; table and reasoning in benchmarks/RESULTS.md): the fastest
-# backend at 40 envs whose rollouts stay bounded and show no spurious terminations (for the
-# PyBullet-faithful pendulums: of the backends that reproduce PyBullet's numbers).
-DEFAULT_BACKENDS: dict[str, str] = {
-  "swingup": "mjx",
-  "double_pendulum": "mjx",
-  "halfcheetah": "spring",
-  "ant": "spring",
-  "cartpole": "mjx",
-}
 
-# Table 1's episode budgets. The appendix's cart-pole budget is not stated in the paper;
-# 150 (the Swingup budget) is our choice.
-TASK_EPISODES: dict[str, int] = {
-  "swingup": 150,
-  "double_pendulum": 2000,
-  "halfcheetah": 1500,
-  "ant": 1500,
-  "cartpole": 150,
+
+@dataclasses.dataclass(frozen=True)
+class TaskSpec:
+  """One task: everything every layer (environments, config, CLI, reports) reads about it.
+
+  Adding a task is one row of `TASK_TABLE` (plus its environment class in
+  `experiments.envs` if it is a rebuild rather than one of Brax's own environments).
+
+  Attributes:
+    name: the task's name in configs, the CLI and results folders.
+    env: the environment: a class of `experiments.envs.REBUILT_ENVS` (the PyBullet
+      rebuilds) or a Brax registry name (`brax.envs.get_environment`).
+    episodes: the learning budget in episodes (the paper's Table 1).
+    backend: the default Brax backend, chosen by measuring physics throughput and
+      stability on the 2-core CPU (benchmarks/bench_envs.py, benchmarks/RESULTS.md): the
+      fastest at 40 envs whose rollouts stay bounded with no spurious terminations (for the
+      PyBullet rebuilds: of the backends that reproduce PyBullet's numbers).
+    in_paper: one of the paper's four tasks (`reproduce` runs these).
+  """
+
+  name: str
+  env: str
+  episodes: int
+  backend: str
+  in_paper: bool = True
+
+
+TASK_TABLE: dict[str, TaskSpec] = {
+  spec.name: spec
+  for spec in (
+    TaskSpec("swingup", env="SwingUp", episodes=150, backend="mjx"),
+    TaskSpec("double_pendulum", env="DoublePendulum", episodes=2000, backend="mjx"),
+    TaskSpec("halfcheetah", env="halfcheetah", episodes=1500, backend="spring"),
+    TaskSpec("ant", env="ant", episodes=1500, backend="spring"),
+    # The appendix's cart-pole; its budget is not stated in the paper: 150 (the Swingup
+    # budget) is our choice.
+    TaskSpec("cartpole", env="inverted_pendulum", episodes=150, backend="mjx", in_paper=False),
+  )
 }
+TASKS = tuple(TASK_TABLE)
+PAPER_TASKS = tuple(name for name, spec in TASK_TABLE.items() if spec.in_paper)
+DEFAULT_BACKENDS: dict[str, str] = {name: spec.backend for name, spec in TASK_TABLE.items()}
+TASK_EPISODES: dict[str, int] = {name: spec.episodes for name, spec in TASK_TABLE.items()}
+
+
+def task_spec(name: str) -> TaskSpec:
+  """The `TaskSpec` of a task; ValueError listing the valid names for an unknown one."""
+  if name not in TASK_TABLE:
+    raise ValueError(f"unknown task {name!r}; valid: {', '.join(TASKS)}")
+  return TASK_TABLE[name]
 
 
 @struct.dataclass
@@ -54,9 +82,9 @@ class TaskConfig:
   """Which environment, on which Brax backend, for how long.
 
   Attributes:
-    task: one of `TASK_EPISODES` (swingup, double_pendulum, halfcheetah, ant, cartpole).
+    task: one of `TASKS` (swingup, double_pendulum, halfcheetah, ant, cartpole).
     backend: a Brax physics backend, or None for the task's measured default
-      (`experiments.envs.DEFAULT_BACKENDS`).
+      (`TaskSpec.backend`).
     episode_length: steps before an episode is truncated (the paper: 1000).
     episodes: the learning budget in episodes (Table 1); None for the task's default.
     max_steps: an optional cap on each agent's learning steps: an agent stops learning
@@ -73,7 +101,7 @@ class TaskConfig:
 
   @property
   def episode_budget(self) -> int:
-    return TASK_EPISODES[self.task] if self.episodes is None else self.episodes
+    return task_spec(self.task).episodes if self.episodes is None else self.episodes
 
   @property
   def step_budget(self) -> int:

@@ -31,13 +31,15 @@ from brax.io import mjcf
 from etils import epath
 from flax import struct
 
-from experiments.config import BACKENDS, DEFAULT_BACKENDS, TASKS
+from experiments import compat
+from experiments.config import BACKENDS, DEFAULT_BACKENDS, TASKS, task_spec
 
 __all__ = [
   "BACKENDS",
   "DEFAULT_BACKENDS",
   "PYBULLET_BACKENDS",
   "PYBULLET_DT",
+  "REBUILT_ENVS",
   "TASKS",
   "DoublePendulum",
   "EnvState",
@@ -106,7 +108,7 @@ class SwingUp(brax_base.PipelineEnv):
   the model's range [-1, 1] m as joint limits (the rail's ends), as in PyBullet.
   """
 
-  FORCE = 100.0  # N per unit action (the model's gear; ctrl = clip(a, -1, 1))
+  FORCE = 100  # N per unit action: the motor's gear in the model (ctrl = clip(a, -1, 1))
 
   def __init__(self, backend: str = "mjx", **kwargs: Any):
     edits = [
@@ -123,7 +125,8 @@ class SwingUp(brax_base.PipelineEnv):
       ),
       (
         '<motor ctrllimited="true" ctrlrange="-3 3" gear="100" joint="slider" name="slide"/>',
-        '<motor ctrllimited="true" ctrlrange="-1 1" gear="100" joint="slider" name="slide"/>',
+        f'<motor ctrllimited="true" ctrlrange="-1 1" gear="{self.FORCE}" joint="slider"'
+        ' name="slide"/>',
       ),
     ]
     _check_pybullet_backend("swingup", backend)
@@ -170,7 +173,7 @@ class DoublePendulum(brax_base.PipelineEnv):
   10 - 0.01 x2^2 - (y2 + 0.3 - 2)^2; the episode terminates when y2 + 0.3 <= 1.
   """
 
-  FORCE = 200.0
+  FORCE = 200  # N per unit action: the motor's gear in the model (Brax's copy has 500)
 
   def __init__(self, backend: str = "mjx", **kwargs: Any):
     pole_inertia = '<inertial pos="0 0 0.3" mass="4.1987" diaginertia="0.21756 0.21756 0.02022"/>'
@@ -189,7 +192,8 @@ class DoublePendulum(brax_base.PipelineEnv):
       ),
       (
         '<motor ctrllimited="true" ctrlrange="-1 1" gear="500" joint="slider" name="slide"/>',
-        '<motor ctrllimited="true" ctrlrange="-1 1" gear="200" joint="slider" name="slide"/>',
+        f'<motor ctrllimited="true" ctrlrange="-1 1" gear="{self.FORCE}" joint="slider"'
+        ' name="slide"/>',
       ),
     ]
     _check_pybullet_backend("double_pendulum", backend)
@@ -254,10 +258,11 @@ class DoublePendulum(brax_base.PipelineEnv):
     return obs, x2, y2
 
 
-_BRAX_NAMES = {
-  "halfcheetah": "halfcheetah",
-  "ant": "ant",
-  "cartpole": "inverted_pendulum",
+# The PyBullet rebuilds, by the name `TaskSpec.env` gives them (every other task is one of
+# Brax's own environments, by its registry name).
+REBUILT_ENVS: dict[str, type[brax_base.PipelineEnv]] = {
+  "SwingUp": SwingUp,
+  "DoublePendulum": DoublePendulum,
 }
 
 
@@ -400,18 +405,18 @@ def make_env(task: str, backend: str | None = None, episode_length: int = 1000) 
   Raises:
     ValueError: for an unknown task or backend, or a non-positive episode length; the
       message lists the valid values.
+    compat.UnsupportedPhysicsError: if the installed MuJoCo and Brax do not work together
+      (one line naming the versions installed and supported).
   """
-  if task not in TASKS:
-    raise ValueError(f"unknown task {task!r}; valid: {', '.join(TASKS)}")
-  backend = DEFAULT_BACKENDS[task] if backend is None else backend
+  spec = task_spec(task)
+  backend = spec.backend if backend is None else backend
   if backend not in BACKENDS:
     raise ValueError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
   if int(episode_length) != episode_length or episode_length < 1:
     raise ValueError(f"episode_length must be a positive integer, got {episode_length}")
-  if task == "swingup":
-    brax_env = SwingUp(backend=backend)
-  elif task == "double_pendulum":
-    brax_env = DoublePendulum(backend=backend)
+  compat.check_physics()
+  if spec.env in REBUILT_ENVS:
+    brax_env = REBUILT_ENVS[spec.env](backend=backend)
   else:
-    brax_env = brax_envs.get_environment(_BRAX_NAMES[task], backend=backend)
+    brax_env = brax_envs.get_environment(spec.env, backend=backend)
   return EpisodicEnv(task, backend, int(episode_length), brax_env)

@@ -62,15 +62,43 @@ def config_from_dict(data: dict) -> StudyConfig:
 
 
 def package_versions() -> dict:
+  """The versions that ran: tsoft_jax's from the imported code, the rest from metadata.
+
+  (Installed metadata can be stale for an editable install: one of the 2026-12-14 studies
+  recorded tsoft_jax 0.1.0 while the code was 0.2.0.)
+  """
   from importlib import metadata
 
-  versions = {}
-  for name in ("tsoft_jax", "jax", "jaxlib", "optax", "chex", "flax", "brax", "mujoco", "numpy"):
+  import tsoft_jax
+
+  versions = {"tsoft_jax": tsoft_jax.__version__}
+  for name in ("jax", "jaxlib", "optax", "chex", "flax", "brax", "mujoco", "mujoco-mjx", "numpy"):
     try:
       versions[name] = metadata.version(name)
     except metadata.PackageNotFoundError:
       versions[name] = None
   return versions
+
+
+def source_revision() -> dict:
+  """The git commit of the code that runs, and whether its tree had uncommitted changes.
+
+  Both None outside a git checkout (or without git). `dirty` counts tracked and untracked
+  files alike, except the ignored ones (runs/, checkpoints).
+  """
+  import subprocess
+
+  root = Path(__file__).resolve().parent.parent
+  try:
+    commit = subprocess.run(
+      ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True
+    ).stdout.strip()
+    status = subprocess.run(
+      ["git", "status", "--porcelain"], cwd=root, capture_output=True, text=True, check=True
+    ).stdout
+  except (OSError, subprocess.CalledProcessError):
+    return {"git_commit": None, "git_dirty": None}
+  return {"git_commit": commit, "git_dirty": bool(status.strip())}
 
 
 def resolved(config: StudyConfig) -> StudyConfig:
@@ -90,8 +118,10 @@ def prepare_out_dir(config: StudyConfig, out_dir: Path) -> bool:
   wanted = config_to_dict(config)
   config_path = out_dir / CONFIG_FILE
   has_checkpoint = (out_dir / CHECKPOINT_FILE).exists()
+  earlier_runs = []
   if config_path.exists():
-    existing = json.loads(config_path.read_text()).get("study")
+    written = json.loads(config_path.read_text())
+    existing = written.get("study")
     # Fields added since the folder was written take their defaults.
     with contextlib.suppress(KeyError, TypeError, ValueError):
       existing = config_to_dict(config_from_dict(existing))
@@ -100,18 +130,34 @@ def prepare_out_dir(config: StudyConfig, out_dir: Path) -> bool:
         f"{out_dir} holds a different study (its {CONFIG_FILE} differs from this one); "
         "use another --out folder or delete that one"
       )
+    if has_checkpoint:
+      # A resumed study keeps the provenance of the code that ran its earlier chunks.
+      earlier_runs = [*written.get("earlier_runs", []), *_provenance_of(written)]
   elif has_checkpoint:
     raise StudyMismatchError(
       f"{out_dir} has a checkpoint but no {CONFIG_FILE}; refusing to reuse it"
     )
+  provenance = {"source": source_revision(), "versions": package_versions()}
+  distinct = []
+  for entry in earlier_runs:
+    if entry != provenance and entry not in distinct:
+      distinct.append(entry)
   payload = {
     "study": wanted,
     "agents": [{"method": m, "seed": s} for m, s in config.grid],
-    "versions": package_versions(),
+    **provenance,
+    # Other code or versions that ran earlier chunks of this study (resumed), oldest first.
+    "earlier_runs": distinct,
     "rerun": "python -m experiments run --config " + str(config_path),
   }
   _atomic_write(config_path, json.dumps(payload, indent=2).encode())
   return has_checkpoint
+
+
+def _provenance_of(written: dict) -> list[dict]:
+  """The source and versions an existing config.json recorded (none if it has neither)."""
+  entry = {k: written[k] for k in ("source", "versions") if k in written}
+  return [entry] if entry else []
 
 
 def _atomic_write(path: Path, data: bytes) -> None:

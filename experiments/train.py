@@ -77,121 +77,165 @@ def log_row(values: dict[str, jax.Array]) -> jax.Array:
   return jnp.stack([jnp.asarray(values[name], jnp.float32) for name in LOG_FIELDS])
 
 
+def init_agent_carry(
+  env: EpisodicEnv, networks: agent_lib.Networks, budget: int, seed: jax.Array, spec: AgentSpec
+) -> AgentCarry:
+  """One agent's fresh carry: networks and targets from `seed`, its first state and action."""
+  key = jax.random.PRNGKey(seed)
+  key_net, key_env, key_run = jax.random.split(key, 3)
+  key_run, key_act = jax.random.split(key_run)
+  optimizer = agent_lib.make_optimizer(spec.optimizer)
+  agent = agent_lib.init_agent(key_net, networks, optimizer, env.observation_size, spec.method.tau)
+  env_state = env.reset(key_env)
+  first = agent_lib.baseline(networks, agent.target, env_state.obs)
+  n_fields = len(LOG_FIELDS)
+  return AgentCarry(
+    agent=agent,
+    env=env_state,
+    action=distributions.sample(key_act, first.policy),
+    baseline=first,
+    key=key_run,
+    episodes=jnp.zeros((), jnp.int32),
+    steps=jnp.zeros((), jnp.int32),
+    current=jnp.zeros((n_fields,)),
+    log=jnp.zeros((budget, n_fields)),
+  )
+
+
+def _update_one(networks, spec: AgentSpec, agent, transition, baseline, learning):
+  return agent_lib.agent_step(
+    networks,
+    agent_lib.make_optimizer(spec.optimizer),
+    spec.agent,
+    spec.method,
+    agent,
+    transition,
+    baseline,
+    learning=learning,
+  )
+
+
+def _log_row_of(reward: jax.Array, info) -> jax.Array:
+  return log_row(
+    {
+      "return": reward,
+      "length": jnp.ones(()),
+      "value_rate_mean": info.value_rate["rate_mean"],
+      "value_rate_max": info.value_rate["rate_max"],
+      "value_rate_min": info.value_rate["rate_min"],
+      "policy_rate_mean": info.policy_rate["rate_mean"],
+      "policy_rate_max": info.policy_rate["rate_max"],
+      "policy_rate_min": info.policy_rate["rate_min"],
+      "divergence": info.divergence,
+      "trace_decay": info.trace_decay,
+    }
+  )
+
+
+def step_agents(
+  env: EpisodicEnv,
+  networks: agent_lib.Networks,
+  budget: int,
+  max_steps: int,
+  carry: AgentCarry,
+  specs: AgentSpec,
+) -> AgentCarry:
+  """One env step and one online update of every agent (batched over the agents).
+
+  Per agent it is `agent.agent_step` after one env step; the environments are stepped as
+  a batch so that fresh initial states are drawn only on steps where an episode ended
+  (`EpisodicEnv.step_many`), not for every agent on every step.
+  """
+  # A finished agent is frozen: its networks, targets, counters, log and environment stop
+  # changing. Its optimiser and trace buffers, never read again, are not masked: a select
+  # over them would cost a pass over the whole state on every step.
+  active = (carry.episodes < budget) & (carry.steps < max_steps)
+  key, key_act = jax.vmap(jax.random.split, out_axes=1)(carry.key)
+  low, high = env.action_low, env.action_high
+  env_state = env.step_many(carry.env, distributions.to_env_action(carry.action, low, high))
+  end = jnp.maximum(env_state.terminated, env_state.truncated)
+  # The authors' timing: the targets' outputs at s_{t+1} before this step's update.
+  ahead = jax.vmap(functools.partial(agent_lib.look_ahead, networks))(
+    carry.agent.target, env_state.final_obs, env_state.obs, key_act
+  )
+  transition = agent_lib.Transition(
+    obs=carry.env.obs,
+    action=carry.action,
+    reward=env_state.reward,
+    next_value=ahead.next_value,
+    terminated=env_state.terminated,
+    episode_end=end,
+  )
+  agent_state, info = jax.vmap(functools.partial(_update_one, networks))(
+    specs, carry.agent, transition, carry.baseline, active
+  )
+  row = jax.vmap(_log_row_of)(env_state.reward, info)
+  bookkeep = functools.partial(bookkeep_one, budget)
+  return jax.vmap(bookkeep)(carry, agent_state, env_state, ahead, key, row, end, active)
+
+
+def bookkeep_one(budget: int, carry, agent_state, env_state, ahead, key, row, end, active):
+  """One agent's carry after its step: the episode log, counters, and freezing when done."""
+  current = carry.current + row
+  length = current[_FIELD["length"]]
+  # Episode means of the per-step diagnostics; the return and length stay sums.
+  finished = jnp.where(_MEAN_FIELDS, current / length, current)
+  write = (end > 0) & active
+  index = jnp.minimum(carry.episodes, budget - 1)
+  # Touch one row of the log, not all of it, on every step.
+  log = carry.log.at[index].set(jnp.where(write, finished, carry.log[index]))
+
+  def keep(new, old):
+    return jax.tree.map(lambda a, b: jnp.where(active, a, b), new, old)
+
+  return AgentCarry(
+    agent=agent_state,
+    env=keep(env_state, carry.env),
+    action=keep(ahead.action, carry.action),
+    baseline=keep(ahead.baseline, carry.baseline),
+    key=keep(key, carry.key),
+    episodes=carry.episodes + write.astype(jnp.int32),
+    steps=carry.steps + active.astype(jnp.int32),
+    current=keep(jnp.where(end > 0, jnp.zeros_like(current), current), carry.current),
+    log=log,
+  )
+
+
+def evaluate_agent(
+  env: EpisodicEnv,
+  networks: agent_lib.Networks,
+  test_episodes: int,
+  params: Any,
+  seed: jax.Array,
+) -> jax.Array:
+  """The test protocol for one agent: `test_episodes` returns of its deterministic policy."""
+  keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), 1_000_003), test_episodes)
+  states = jax.vmap(env.reset)(keys)
+  low, high = env.action_low, env.action_high
+
+  def body(c, _):
+    states, returns, alive = c
+    action = jax.vmap(lambda o: agent_lib.act_deterministic(networks, params, o))(states.obs)
+    states = jax.vmap(env.step)(states, distributions.to_env_action(action, low, high))
+    returns = returns + alive * states.reward
+    ended = jnp.maximum(states.terminated, states.truncated)
+    return (states, returns, alive * (1.0 - ended)), None
+
+  zeros = jnp.zeros((test_episodes,))
+  (_, returns, _), _ = jax.lax.scan(
+    body, (states, zeros, jnp.ones_like(zeros)), None, length=env.episode_length
+  )
+  return returns
+
+
 def make_train(config: StudyConfig) -> Trainer:
   """Builds the study's pure functions (see the module docstring)."""
   env = make_env(config.task.task, config.task.backend, config.task.episode_length)
   networks = agent_lib.make_networks(env.action_size, config.network)
   budget = config.task.episode_budget
   max_steps = config.task.step_budget
-  n_fields = len(LOG_FIELDS)
-  low, high = env.action_low, env.action_high
-
-  def init_one(seed: jax.Array, spec: AgentSpec) -> AgentCarry:
-    key = jax.random.PRNGKey(seed)
-    key_net, key_env, key_run = jax.random.split(key, 3)
-    key_run, key_act = jax.random.split(key_run)
-    optimizer = agent_lib.make_optimizer(spec.optimizer)
-    agent = agent_lib.init_agent(
-      key_net, networks, optimizer, env.observation_size, spec.method.tau
-    )
-    env_state = env.reset(key_env)
-    first = agent_lib.baseline(networks, agent.target, env_state.obs)
-    return AgentCarry(
-      agent=agent,
-      env=env_state,
-      action=distributions.sample(key_act, first.policy),
-      baseline=first,
-      key=key_run,
-      episodes=jnp.zeros((), jnp.int32),
-      steps=jnp.zeros((), jnp.int32),
-      current=jnp.zeros((n_fields,)),
-      log=jnp.zeros((budget, n_fields)),
-    )
-
-  def step_all(carry: AgentCarry, specs: AgentSpec) -> AgentCarry:
-    """One env step and one online update of every agent (batched over the agents).
-
-    Per agent it is `agent.agent_step` after one env step; the environments are stepped as
-    a batch so that fresh initial states are drawn only on steps where an episode ended
-    (`EpisodicEnv.step_many`), not for every agent on every step.
-    """
-    # A finished agent is frozen: its networks, targets, counters, log and environment stop
-    # changing. Its optimiser and trace buffers, never read again, are not masked: a select
-    # over them would cost a pass over the whole state on every step.
-    active = (carry.episodes < budget) & (carry.steps < max_steps)
-    key, key_act = jax.vmap(jax.random.split, out_axes=1)(carry.key)
-    env_state = env.step_many(carry.env, distributions.to_env_action(carry.action, low, high))
-    end = jnp.maximum(env_state.terminated, env_state.truncated)
-    # The authors' timing: the targets' outputs at s_{t+1} before this step's update.
-    ahead = jax.vmap(functools.partial(agent_lib.look_ahead, networks))(
-      carry.agent.target, env_state.final_obs, env_state.obs, key_act
-    )
-    transition = agent_lib.Transition(
-      obs=carry.env.obs,
-      action=carry.action,
-      reward=env_state.reward,
-      next_value=ahead.next_value,
-      terminated=env_state.terminated,
-      episode_end=end,
-    )
-
-    def update_one(spec, agent, transition, baseline, learning):
-      return agent_lib.agent_step(
-        networks,
-        agent_lib.make_optimizer(spec.optimizer),
-        spec.agent,
-        spec.method,
-        agent,
-        transition,
-        baseline,
-        learning=learning,
-      )
-
-    agent_state, info = jax.vmap(update_one)(specs, carry.agent, transition, carry.baseline, active)
-    row = jax.vmap(
-      lambda reward, info: log_row(
-        {
-          "return": reward,
-          "length": jnp.ones(()),
-          "value_rate_mean": info.value_rate["rate_mean"],
-          "value_rate_max": info.value_rate["rate_max"],
-          "value_rate_min": info.value_rate["rate_min"],
-          "policy_rate_mean": info.policy_rate["rate_mean"],
-          "policy_rate_max": info.policy_rate["rate_max"],
-          "policy_rate_min": info.policy_rate["rate_min"],
-          "divergence": info.divergence,
-          "trace_decay": info.trace_decay,
-        }
-      )
-    )(env_state.reward, info)
-    return jax.vmap(bookkeep_one)(carry, agent_state, env_state, ahead, key, row, end, active)
-
-  def bookkeep_one(carry, agent_state, env_state, ahead, key, row, end, active):
-    current = carry.current + row
-    length = current[_FIELD["length"]]
-    # Episode means of the per-step diagnostics; the return and length stay sums.
-    finished = jnp.where(_MEAN_FIELDS, current / length, current)
-    write = (end > 0) & active
-    index = jnp.minimum(carry.episodes, budget - 1)
-    # Touch one row of the log, not all of it, on every step.
-    log = carry.log.at[index].set(jnp.where(write, finished, carry.log[index]))
-
-    def keep(new, old):
-      return jax.tree.map(lambda a, b: jnp.where(active, a, b), new, old)
-
-    return AgentCarry(
-      agent=agent_state,
-      env=keep(env_state, carry.env),
-      action=keep(ahead.action, carry.action),
-      baseline=keep(ahead.baseline, carry.baseline),
-      key=keep(key, carry.key),
-      episodes=carry.episodes + write.astype(jnp.int32),
-      steps=carry.steps + active.astype(jnp.int32),
-      current=keep(jnp.where(end > 0, jnp.zeros_like(current), current), carry.current),
-      log=log,
-    )
-
-  init = jax.vmap(init_one)
+  init = jax.vmap(functools.partial(init_agent_carry, env, networks, budget))
+  step_all = functools.partial(step_agents, env, networks, budget, max_steps)
 
   def scan_steps(carry: AgentCarry, specs: AgentSpec, n_steps: int) -> AgentCarry:
     def body(c, _):
@@ -205,24 +249,7 @@ def make_train(config: StudyConfig) -> Trainer:
   def train(seeds: jax.Array, specs: AgentSpec) -> AgentCarry:
     return scan_steps(init(seeds, specs), specs, max_steps)
 
-  def evaluate_one(params: Any, seed: jax.Array) -> jax.Array:
-    keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), 1_000_003),
-                            config.test_episodes)  # fmt: skip
-    states = jax.vmap(env.reset)(keys)
-
-    def body(c, _):
-      states, returns, alive = c
-      action = jax.vmap(lambda o: agent_lib.act_deterministic(networks, params, o))(states.obs)
-      states = jax.vmap(env.step)(states, distributions.to_env_action(action, low, high))
-      returns = returns + alive * states.reward
-      ended = jnp.maximum(states.terminated, states.truncated)
-      return (states, returns, alive * (1.0 - ended)), None
-
-    zeros = jnp.zeros((config.test_episodes,))
-    (_, returns, _), _ = jax.lax.scan(
-      body, (states, zeros, jnp.ones_like(zeros)), None, length=config.task.episode_length
-    )
-    return returns
+  evaluate_one = functools.partial(evaluate_agent, env, networks, config.test_episodes)
 
   def evaluate(carry: AgentCarry, seeds: jax.Array) -> jax.Array:
     return jax.vmap(evaluate_one)(carry.agent.params, seeds)

@@ -1,6 +1,20 @@
-"""Shared test fixtures."""
+"""Shared test fixtures, and the physics check that runs before any test."""
 
 import pytest
+
+
+def pytest_configure(config):
+  """Stop the session with one line if the installed MuJoCo and Brax do not work together.
+
+  Without it, every test that builds an environment fails deep inside Brax with the same
+  traceback (MuJoCo 4.1 with brax 0.14.2: `no attribute 'geom_solmix'`).
+  """
+  from experiments import compat
+
+  try:
+    compat.check_physics()
+  except compat.UnsupportedPhysicsError as error:
+    raise pytest.UsageError(str(error)) from None
 
 
 @pytest.fixture

@@ -16,10 +16,14 @@ from __future__ import annotations
 
 import json
 import sys
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+# Run as a script, only tests/ is on the path: experiments/ runs from the checkout.
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from experiments.config import NetworkConfig, StudyConfig, TaskConfig
 from experiments.study import resolved

@@ -1,6 +1,7 @@
 """A folder of studies: the combined summary and the paper's Figs. 4-7, from CSVs alone."""
 
 import csv
+import json
 from collections import defaultdict
 
 import numpy as np
@@ -34,8 +35,17 @@ def fake_study(path, task, scores=SCORES, episodes=6, length=10):
           writer.writerow([task, method, seed, e, *(row[n] for n in LOG_FIELDS)])
 
 
+def ant_text(text):
+  return text[text.index("## ant") : text.index("## swingup_ablation")]
+
+
 def test_combined_summary_gives_each_study_its_scores_and_welch_p_values(tmp_path):
   fake_study(tmp_path / "ant", "ant")
+  (tmp_path / "ant" / "config.json").write_text(
+    json.dumps(
+      {"source": {"git_commit": "abc123", "git_dirty": False}, "versions": {"tsoft_jax": "0.3.0"}}
+    )
+  )
   fake_study(tmp_path / "swingup", "swingup")
   fake_study(tmp_path / "swingup_ablation", "swingup", {"none": [1.0, 2.0], "t-soft": [1.0, 2.0]})
   assert [p.name for p in results.study_dirs(tmp_path)] == ["swingup", "ant", "swingup_ablation"]
@@ -47,8 +57,15 @@ def test_combined_summary_gives_each_study_its_scores_and_welch_p_values(tmp_pat
   mean, half = results.mean_ci(SCORES["soft"])
   row = f"| soft | 3 | {mean:.2f} | ±{half:.2f} | {(mean - 0.0) / 9.5:.3f} |"
   assert row in text and f"| {p:.3g} |" in text
-  # Identical scores: no difference at all, p = 1 (not a division by zero).
-  assert "| none | 2 | 1.50 |" in text and "| 1 |" in text
+  # Identical scores: no difference at all, p = 1 (not a division by zero). The whole row:
+  # mean 1.5, normalised (1, 2) -> (0, 1), one seed below 0.5.
+  _, half = results.mean_ci([1.0, 2.0])
+  _, n_half = results.mean_ci([0.0, 1.0])
+  ablation = text[text.index("## swingup_ablation") :]
+  assert f"| none | 2 | 1.50 | ±{half:.2f} | 0.500 | ±{n_half:.3f} | 1 | 1 |" in ablation
+  # Provenance: what each study's config.json recorded, or that it recorded none.
+  assert "Code: commit abc123 (no uncommitted changes), tsoft_jax 0.3.0." in ant_text(text)
+  assert "Code: not recorded (no config.json)." in ablation
   assert "5 logged episodes, 50 steps in them" in text  # (6 + 5 + 4) / 3 episodes of 10 steps
   # tau_i only for the blending methods; the divergence against t-soft's, agent by agent.
   assert "| t-soft | 0.5 | policy |" in text and "| soft | 0.5 | value |" in text
@@ -58,7 +75,7 @@ def test_combined_summary_gives_each_study_its_scores_and_welch_p_values(tmp_pat
   for r in rows:
     per_agent[r["method"], r["seed"]].append(float(r["divergence"]))
   mean = {m: np.mean([np.mean(v) for (k, _), v in per_agent.items() if k == m]) for m in SCORES}
-  ant = text[text.index("## ant") : text.index("## swingup_ablation")]
+  ant = ant_text(text)
   assert f"| soft | {mean['soft']:.4g} |" in ant
   assert f"| {mean['t-soft'] / mean['soft']:.3f} |" in ant
   for name in results.COLLECTION_FIGURE_FILES:

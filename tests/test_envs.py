@@ -21,6 +21,17 @@ def test_unknown_task_or_backend_lists_the_valid_ones():
   assert all(b in BACKENDS for b in DEFAULT_BACKENDS.values())
 
 
+def test_every_task_of_the_table_names_an_environment():
+  from brax import envs as brax_envs
+
+  from experiments.config import TASK_TABLE
+  from experiments.envs import REBUILT_ENVS
+
+  for spec in TASK_TABLE.values():
+    assert spec.env in REBUILT_ENVS or spec.env in brax_envs._envs, spec
+    assert spec.backend in BACKENDS and spec.episodes > 0, spec
+
+
 @functools.cache
 def swingup(episode_length=5):
   env = make_env("swingup", backend="generalized", episode_length=episode_length)

@@ -24,9 +24,15 @@ def _load_reference_module():
   return module
 
 
-def _assert_matches_recorded(run: dict, rtol: float = 1e-6) -> None:
-  # On one device the parameters, targets and environments are bit-for-bit those of the
-  # recorded run; the log's divergence column is computed another way now ((1 - tau_i)
+# The CPU's vector width changes XLA:CPU's rounding: the recording machine's one-device run
+# is bit-for-bit the program's own on that machine, but on a 2-core Intel Xeon with AVX-512
+# (2026-12-16, the versions of constraints.txt) one agent's parameter sum differs by 1.8e-6
+# relative after 300 steps. A formula change moves these sums by far more.
+ONE_DEVICE_RTOL = 5e-6
+
+
+def _assert_matches_recorded(run: dict, rtol: float = ONE_DEVICE_RTOL) -> None:
+  # The log's divergence column is computed another way than when recorded ((1 - tau_i)
   # |theta - phi| from the update's diagnostics), which differs by float rounding.
   assert run["episodes"] == RECORDED["episodes"]
   for name in ("params_abs_sum", "target_abs_sum"):

@@ -1,10 +1,13 @@
 """Running studies for real: resume, Ctrl-C, the CLI end to end, bad input."""
 
 import json
+import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+import tsoft_jax
 from experiments import __main__ as cli
 from experiments import results, study
 
@@ -13,6 +16,18 @@ TINY = [
     "--episodes", "2", "--episode-length", "10", "--hidden-layers", "1", "--hidden-units", "8",
     "--chunk-steps", "7", "--test-episodes", "2", "--quiet",
 ]  # fmt: skip
+
+
+def _git_source():
+  root = Path(__file__).resolve().parent.parent
+  git = lambda *a: subprocess.run(["git", *a], cwd=root, capture_output=True, text=True)
+  head = git("rev-parse", "HEAD")
+  if head.returncode != 0:
+    return {"git_commit": None, "git_dirty": None}
+  return {
+    "git_commit": head.stdout.strip(),
+    "git_dirty": bool(git("status", "--porcelain").stdout.strip()),
+  }
 
 
 def tiny_config():
@@ -37,6 +52,9 @@ def test_cli_runs_a_tiny_study_end_to_end(tmp_path, capsys):
   config = json.loads((out / "config.json").read_text())
   assert config["study"]["methods"] == ["none", "t-soft"]
   assert config["versions"]["jax"] and len(config["agents"]) == 4
+  # Provenance: the commit and tree state of this checkout, tsoft_jax's version from its code.
+  assert config["source"] == _git_source()
+  assert config["versions"]["tsoft_jax"] == tsoft_jax.__version__
   episodes = (out / "episodes.csv").read_text().splitlines()
   assert episodes[0].startswith("task,method,seed,episode,return,length,value_rate_mean")
   assert len(episodes) == 1 + 4 * 2
@@ -44,6 +62,9 @@ def test_cli_runs_a_tiny_study_end_to_end(tmp_path, capsys):
   assert len(scores) == 1 + 4 and len(scores[1].split(",")[-1].split(";")) == 2
   summary = (out / "summary.md").read_text()
   assert "| none |" in summary and "| t-soft |" in summary
+  commit, dirty = config["source"]["git_commit"], config["source"]["git_dirty"]
+  changes = "with uncommitted changes" if dirty else "no uncommitted changes"
+  assert f"Code: commit {commit} ({changes}), tsoft_jax {tsoft_jax.__version__}." in summary
   # plot and report redraw from the CSVs; rerunning a finished study changes nothing.
   before = read(out / "scores.csv")
   assert cli.main(["plot", str(out)]) == 0 and cli.main(["report", str(out)]) == 0
@@ -64,11 +85,22 @@ def test_resume_equals_uninterrupted(tmp_path):
   part = study.run_study(config, tmp_path / "resumed", max_chunks=1, progress=False)
   assert not part["finished"] and (tmp_path / "resumed" / "checkpoint.msgpack").exists()
   assert not (tmp_path / "resumed" / "scores.csv").exists()
+  # As if the first chunks ran on other code: the resumed config.json keeps that provenance.
+  path = tmp_path / "resumed" / "config.json"
+  written = json.loads(path.read_text())
+  written["source"] = {"git_commit": "0" * 40, "git_dirty": True}
+  path.write_text(json.dumps(written))
   done = study.run_study(config, tmp_path / "resumed", progress=False)
   assert done["finished"]
   for name in ("episodes.csv", "scores.csv"):
     assert read(tmp_path / "resumed" / name) == read(tmp_path / "whole" / name), name
   np.testing.assert_array_equal(done["scores"], whole["scores"])
+  resumed = json.loads(path.read_text())
+  assert resumed["source"] == _git_source()
+  assert resumed["earlier_runs"] == [
+    {"source": {"git_commit": "0" * 40, "git_dirty": True}, "versions": written["versions"]}
+  ]
+  assert json.loads((tmp_path / "whole" / "config.json").read_text())["earlier_runs"] == []
 
 
 def test_a_step_cap_ends_every_agent_at_its_cap(tmp_path):
@@ -146,6 +178,26 @@ def test_bad_arguments_exit_with_a_clear_error(argv, message, capsys):
     cli.main(argv)
   assert exit_info.value.code == 2
   assert message in capsys.readouterr().err
+
+
+def test_cli_defaults_are_the_config_dataclasses_own(monkeypatch):
+  from experiments import config as config_lib
+
+  args = cli.build_parser().parse_args(["run"])
+  built = cli._config(args, args.task, args.methods, args.episodes)
+  default = config_lib.StudyConfig(
+    task=config_lib.TaskConfig("swingup", episodes=cli.DEFAULT_EPISODES)
+  )
+  assert built == default
+  # A changed dataclass default reaches the CLI (it is read, not repeated).
+  changed = type("N", (), {"hidden_layers": 7, "hidden_units": 33})
+  monkeypatch.setattr(config_lib, "NetworkConfig", changed)
+  args = cli.build_parser().parse_args(["run"])
+  assert (args.hidden_layers, args.hidden_units) == (7, 33)
+  # --target-eps takes 0, as the config does; a negative value is refused.
+  assert cli.build_parser().parse_args(["run", "--target-eps", "0"]).target_eps == 0.0
+  with pytest.raises(SystemExit):
+    cli.build_parser().parse_args(["run", "--target-eps", "-1"])
 
 
 def test_plot_and_report_need_a_finished_study(tmp_path, capsys):

@@ -5,17 +5,10 @@ A pure, jit- and vmap-friendly replacement of `optax.incremental_update`
 (Kobayashi & Ilboudo, Neural Networks 2021).
 """
 
-from tsoft_jax._packed import (
-  LeafDiagnostics,
-  PackedLayout,
-  PackedTree,
-  PackedTSoftState,
-  network_divergence,
-  pack,
-)
+from tsoft_jax._packed import PackedLayout, PackedTree, network_divergence, pack
 from tsoft_jax._presets import PRESETS, TargetUpdateConfig, preset, stack_configs
+from tsoft_jax._types import LeafDiagnostics, PackedTSoftState, TSoftState
 from tsoft_jax._update import (
-  TSoftState,
   init_packed_tsoft_state,
   init_tsoft_state,
   tsoft_incremental_update,
@@ -23,7 +16,7 @@ from tsoft_jax._update import (
   tsoft_statistics,
 )
 
-__version__ = "0.2.0"
+__version__ = "0.3.0"
 
 __all__ = [
   "PRESETS",

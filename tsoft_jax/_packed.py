@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, NamedTuple
+from typing import Any
 
 import chex
 import jax
@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from tsoft_jax import _validation
+from tsoft_jax._types import LeafDiagnostics, PackedTSoftState, TSoftState
 
 DEFAULT_WIDTH = 128  # SIMD- and cache-line-friendly, and the TPU lane width.
 
@@ -198,7 +199,6 @@ class PackedLayout:
 
     Batched states (leading axes before the leaf axis) convert leaf by leaf too.
     """
-    from tsoft_jax._update import TSoftState
 
     def to_tree(values: jax.Array) -> Any:
       it = iter(values[..., k] for k in range(self.num_leaves))
@@ -277,36 +277,6 @@ def pack(tree: chex.ArrayTree, *, width: int = DEFAULT_WIDTH, dtype: Any = None)
     A `PackedTree`.
   """
   return PackedLayout.from_tree(tree, width=width).pack(tree, dtype)
-
-
-class PackedTSoftState(NamedTuple):
-  """`TSoftState` for a `PackedTree`: each field is a vector over the packed leaves.
-
-  Field k of each vector belongs to `layout.paths[k]`; the meanings are those of
-  `TSoftState` (W_i, sigma^2_i, the last tau_i, the skipped count).
-  `PackedLayout.state_to_tree` / `state_from_tree` convert to and from it.
-  """
-
-  weight_sum: jax.Array
-  sigma2: jax.Array
-  rate: jax.Array
-  skipped: jax.Array
-
-
-class LeafDiagnostics(NamedTuple):
-  """What an update measured on the way, from its one reduction pass.
-
-  For the pytree update each field has the parameters' structure (one scalar per
-  leaf); for the packed update it is a vector over the packed leaves.
-
-  Attributes:
-    delta2: Delta^2_i = mean((theta_i - phi_i)^2) before the update (eq. 9).
-    mean_abs_diff: mean |theta_i - phi_i| before the update (the divergence of the
-      paper's Fig. 7, per leaf).
-  """
-
-  delta2: Any
-  mean_abs_diff: Any
 
 
 def network_divergence(layout: PackedLayout, diagnostics: LeafDiagnostics) -> jax.Array:

@@ -9,7 +9,7 @@ scale sigma_i) and grows when it stays close.
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from typing import Any
 
 import chex
 import jax
@@ -17,35 +17,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from tsoft_jax import _validation
-from tsoft_jax._packed import (
-  LeafDiagnostics,
-  PackedLayout,
-  PackedTree,
-  PackedTSoftState,
-)
+from tsoft_jax._packed import PackedLayout, PackedTree
+from tsoft_jax._types import LeafDiagnostics, PackedTSoftState, TSoftState
 
 _STAT_DTYPE = jnp.float32
-
-
-class TSoftState(NamedTuple):
-  """Per-leaf statistics of the t-soft update.
-
-  Each field is a pytree with the structure of the parameters holding one
-  float32 (or int32) scalar per leaf (None where the parameters have None).
-
-  Attributes:
-    weight_sum: W_i, the decayed sum of past Student-t weights (eq. 10).
-    sigma2: sigma^2_i, the running scale of Delta^2_i (eq. 12).
-    rate: tau_i applied at the last update (eq. 11), for diagnostics; it holds
-      tau before the first update.
-    skipped: how many updates of the leaf were rejected because the online
-      leaf was not finite.
-  """
-
-  weight_sum: chex.ArrayTree
-  sigma2: chex.ArrayTree
-  rate: chex.ArrayTree
-  skipped: chex.ArrayTree
 
 
 def init_tsoft_state(
@@ -182,7 +157,8 @@ def tsoft_incremental_update(
       traced, and then it cannot be checked.
     eps: guards the sigma^2 denominator.
     return_diagnostics: also return the `LeafDiagnostics` (Delta^2_i and
-      mean |theta_i - phi_i| before the update) measured by the same pass.
+      mean |theta_i - phi_i| before the update): Delta^2_i is the update's own
+      reduction, mean |theta_i - phi_i| a second one over the same inputs.
 
   Returns:
     `(new_target, new_state)`, or `(new_target, new_state, diagnostics)` with
@@ -428,7 +404,7 @@ def tsoft_periodic_update(
   def keep():
     if not return_diagnostics:
       return target, state
-    # The same pass, for its measurements only (XLA drops the unused blend).
+    # The update itself, for its measurements only (XLA drops the unused blend).
     return target, state, update()[2]
 
   return jax.lax.cond(jnp.mod(step, period) == 0, update, keep)

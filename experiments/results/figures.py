@@ -1,0 +1,196 @@
+"""The paper's figures as PNGs: a study's four, and Figs. 4-7 over a folder of studies."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from experiments.config import EPISODES_FILE, FIGURE_FILES
+from experiments.results.files import per_seed_curves, read_csv, task_dirs
+from experiments.results.stats import mean_ci, scores_by_method, smooth, smoothing_window
+
+# One colour per method in every figure.
+METHOD_COLORS = {"none": "tab:blue", "hard": "tab:orange", "soft": "tab:green", "t-soft": "tab:red"}
+
+
+def _band(
+  ax, curves: list[np.ndarray], label: str, window: int = 1, color=None, style: str = "-"
+) -> None:
+  curves = [smooth(c, window) for c in curves]
+  length = min(len(c) for c in curves)
+  if length == 0:
+    return
+  stack = np.stack([c[:length] for c in curves])
+  mean = stack.mean(0)
+  x = np.arange(length) + (window - 1)  # the episode that ends each window
+  color = color or METHOD_COLORS.get(label)
+  ax.plot(x, mean, style, label=label, color=color)
+  if len(curves) > 1:
+    from scipy import stats
+
+    half = stats.t.ppf(0.975, len(curves) - 1) * stack.std(0, ddof=1) / math.sqrt(len(curves))
+    ax.fill_between(x, mean - half, mean + half, alpha=0.25, color=color)
+
+
+def write_figures(out_dir: Path) -> list[Path]:
+  """The paper's figures as PNGs: learning curves, normalised scores, tau_i, divergence."""
+  import matplotlib
+
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt
+
+  out_dir = Path(out_dir)
+  rows = read_csv(out_dir / EPISODES_FILE)
+  task, _, normalised = scores_by_method(out_dir)
+  paths = []
+
+  window = smoothing_window(rows)
+  smoothed = f", moving average of {window}" if window > 1 else ""
+  fig, ax = plt.subplots(figsize=(6, 4))
+  for method, curves in per_seed_curves(rows, "return").items():
+    _band(ax, curves, method, window)
+  ax.set(
+    xlabel="episode", ylabel="return", title=f"{task}: learning curves\n(mean, 95% CI{smoothed})"
+  )
+  ax.legend()
+  paths.append(_save(fig, out_dir / FIGURE_FILES[0]))
+
+  fig, ax = plt.subplots(figsize=(5, 4))
+  methods = list(normalised)
+  means, halves = zip(*(mean_ci(normalised[m]) for m in methods), strict=True)
+  ax.bar(methods, means, yerr=np.nan_to_num(halves), capsize=6, color="tab:blue", alpha=0.8)
+  for i, m in enumerate(methods):
+    ax.scatter(np.full(len(normalised[m]), i), normalised[m], color="k", s=10, zorder=3)
+  ax.set(ylabel="normalised test score", title=f"{task}: test scores (mean, 95% CI)")
+  ax.set_ylim(bottom=min(0.0, ax.get_ylim()[0]))
+  paths.append(_save(fig, out_dir / FIGURE_FILES[1]))
+
+  # Methods with tau = 1 (none, hard) copy: their tau_i is 1 throughout and would squash
+  # the scale on which t-soft's tau_i moves around tau; they are named in the title instead.
+  copying = sorted({r["method"] for r in rows if float(r["value_rate_max"]) == 1.0})
+  fig, axes = plt.subplots(2, 3, figsize=(13, 7), sharex=True)
+  for r, network in enumerate(("value", "policy")):
+    for c, stat in enumerate(("mean", "max", "min")):
+      ax = axes[r, c]
+      for method, curves in per_seed_curves(rows, f"{network}_rate_{stat}").items():
+        if method not in copying:
+          _band(ax, curves, method)
+      ax.set(title=f"{stat} of tau_i, {network} target", xlabel="episode")
+  if axes[0, 0].get_legend_handles_labels()[0]:
+    axes[0, 0].legend()
+  note = f" ({', '.join(copying)}: tau_i = 1, not drawn)" if copying else ""
+  fig.suptitle(f"{task}: update rates tau_i over learning (episode means){note}")
+  paths.append(_save(fig, out_dir / FIGURE_FILES[2]))
+
+  fig, ax = plt.subplots(figsize=(6, 4))
+  for method, curves in per_seed_curves(rows, "divergence").items():
+    _band(ax, curves, method, window)
+  ax.set(
+    xlabel="episode",
+    ylabel="mean|theta - phi| + mean|eta - zeta|",
+    title=f"{task}: divergence of the targets\n(episode means{smoothed})",
+  )
+  ax.ticklabel_format(axis="y", style="sci", scilimits=(-2, 3))
+  ax.legend()
+  paths.append(_save(fig, out_dir / FIGURE_FILES[3]))
+  return paths
+
+
+def _save(fig, path: Path) -> Path:
+  fig.tight_layout()
+  fig.savefig(path, dpi=110)
+  import matplotlib.pyplot as plt
+
+  plt.close(fig)
+  return path
+
+
+# A folder of studies (`reproduce`'s output): one subfolder per study.
+COLLECTION_FIGURE_FILES = (
+  "fig4_learning_curves.png",
+  "fig5_scores.png",
+  "fig6_tau.png",
+  "fig7_divergence.png",
+)
+
+
+def write_collection_figures(root: Path) -> list[Path]:
+  """The paper's Figs. 4-7 over the studies named after their tasks (`task_dirs`).
+
+  fig4: learning curves, one panel per task; fig5: normalised test scores of every method
+  on every task, one bar chart with 95% CIs; fig6: mean / max / min of tau_i of the value
+  and policy targets (soft and t-soft); fig7: the divergence of the targets.
+  """
+  import matplotlib
+
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt
+
+  root = Path(root)
+  dirs = task_dirs(root)
+  if not dirs:
+    raise ValueError(f"{root} holds no finished study named after its task")
+  rows = {p.name: read_csv(p / EPISODES_FILE) for p in dirs}
+  n = len(dirs)
+  paths = []
+
+  fig, axes = plt.subplots(1, n, figsize=(4.2 * n, 3.6), squeeze=False)
+  for ax, path in zip(axes[0], dirs, strict=True):
+    window = smoothing_window(rows[path.name])
+    for method, curves in per_seed_curves(rows[path.name], "return").items():
+      _band(ax, curves, method, window)
+    ax.set(title=f"{path.name} (moving average of {window})", xlabel="episode", ylabel="return")
+  axes[0, 0].legend()
+  fig.suptitle("Learning curves (mean over seeds, 95% CI)")
+  paths.append(_save(fig, root / COLLECTION_FIGURE_FILES[0]))
+
+  fig, ax = plt.subplots(figsize=(2.2 + 1.8 * n, 4))
+  scores = [scores_by_method(p)[2] for p in dirs]
+  methods = list(dict.fromkeys(m for s in scores for m in s))
+  width = 0.8 / len(methods)
+  for j, method in enumerate(methods):
+    x = np.arange(n) + (j - (len(methods) - 1) / 2) * width
+    stats = [mean_ci(s[method]) if method in s else (np.nan, np.nan) for s in scores]
+    means, halves = (np.asarray(v) for v in zip(*stats, strict=True))
+    ax.bar(x, means, width, yerr=np.nan_to_num(halves), capsize=3, label=method,
+           color=METHOD_COLORS.get(method), error_kw={"ecolor": "k"})  # fmt: skip
+  ax.set_xticks(np.arange(n), [p.name for p in dirs])
+  ax.set(ylabel="normalised test score", title="Test scores (mean over seeds, 95% CI)")
+  ax.set_ylim(0, 1.05)
+  ax.legend(ncols=len(methods), loc="upper center", bbox_to_anchor=(0.5, -0.1))
+  paths.append(_save(fig, root / COLLECTION_FIGURE_FILES[1]))
+
+  fig, axes = plt.subplots(3, n, figsize=(4.2 * n, 9), squeeze=False, sharex="col")
+  import tsoft_jax
+
+  for c, path in enumerate(dirs):
+    window = smoothing_window(rows[path.name])
+    for r, stat in enumerate(("mean", "max", "min")):
+      ax = axes[r, c]
+      for network, style in (("value", "-"), ("policy", "--")):
+        for method, curves in per_seed_curves(rows[path.name], f"{network}_rate_{stat}").items():
+          if method in ("soft", "t-soft"):
+            label = f"{method}, {network}"
+            _band(ax, curves, label, window, color=METHOD_COLORS[method], style=style)
+      ax.axhline(tsoft_jax.preset("t-soft").tau, color="k", lw=0.8, ls=":")
+      ax.set_title(f"{path.name}: {stat} of tau_i\n(moving average of {window})", fontsize=9)
+      ax.ticklabel_format(axis="y", useOffset=False)
+    axes[-1, c].set(xlabel="episode")
+  axes[0, 0].legend(fontsize=8)
+  fig.suptitle("Update rates tau_i of the targets (episode means; mean over seeds, 95% CI)")
+  paths.append(_save(fig, root / COLLECTION_FIGURE_FILES[2]))
+
+  fig, axes = plt.subplots(1, n, figsize=(4.2 * n, 3.6), squeeze=False)
+  for ax, path in zip(axes[0], dirs, strict=True):
+    window = smoothing_window(rows[path.name])
+    for method, curves in per_seed_curves(rows[path.name], "divergence").items():
+      _band(ax, curves, method, window)
+    ax.set(title=f"{path.name} (moving average of {window})", xlabel="episode")
+    ax.ticklabel_format(axis="y", style="sci", scilimits=(-2, 3))
+  axes[0, 0].set(ylabel="mean|theta - phi| + mean|eta - zeta|")
+  axes[0, 0].legend()
+  fig.suptitle("Divergence of the targets from the online networks (episode means)")
+  paths.append(_save(fig, root / COLLECTION_FIGURE_FILES[3]))
+  return paths

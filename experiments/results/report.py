@@ -1,0 +1,187 @@
+"""Markdown reports: a study's summary.md, and a folder of studies' combined summary.md."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from experiments.config import EPISODES_FILE, SUMMARY_FILE
+from experiments.results.files import per_seed_curves, read_csv, read_provenance, study_dirs
+from experiments.results.stats import mean_ci, scores_by_method, welch_p_value
+
+
+def provenance_line(out_dir: Path) -> str:
+  """'Code: commit C (no uncommitted changes), tsoft_jax V.' from the study's config.json."""
+  found = read_provenance(out_dir)
+  if found is None:
+    return "Code: not recorded (no config.json)."
+  if found["git_commit"] is None:
+    commit = "commit not recorded (written before v0.3, or run outside a git checkout)"
+  else:
+    state = {True: "with uncommitted changes", False: "no uncommitted changes"}
+    commit = f"commit {found['git_commit']} ({state.get(found['git_dirty'], 'tree state unknown')})"
+  return f"Code: {commit}, tsoft_jax {found['tsoft_jax']}."
+
+
+def write_report(out_dir: Path) -> Path:
+  """summary.md: per method, the mean test score with its 95% CI and the normalised score."""
+  out_dir = Path(out_dir)
+  task, raw, normalised = scores_by_method(out_dir)
+  lines = [
+    f"# {task}: test scores",
+    "",
+    provenance_line(out_dir),
+    "",
+    "Score of an agent: the median return of its deterministic policy over the test",
+    "episodes. Mean over seeds with the 95% CI (Student-t); normalised per task by the min",
+    "and max score over all agents.",
+    "",
+    "| method | seeds | mean score | 95% CI | normalised | 95% CI |",
+    "|---|---:|---:|---:|---:|---:|",
+  ]
+  for method in raw:
+    mean, half = mean_ci(raw[method])
+    n_mean, n_half = mean_ci(normalised[method])
+    lines.append(
+      f"| {method} | {len(raw[method])} | {mean:.2f} | ±{half:.2f} | {n_mean:.3f} | ±{n_half:.3f} |"
+    )
+  episodes = read_csv(out_dir / EPISODES_FILE)
+  if episodes:
+    lines += ["", "Learning: mean return over the last 10% of each agent's episodes.", ""]
+    lines += ["| method | mean final return | 95% CI |", "|---|---:|---:|"]
+    per = per_seed_curves(episodes, "return")
+    for method, curves in per.items():
+      finals = [np.mean(c[-max(1, len(c) // 10) :]) for c in curves]
+      mean, half = mean_ci(finals)
+      lines.append(f"| {method} | {mean:.2f} | ±{half:.2f} |")
+  path = out_dir / SUMMARY_FILE
+  path.write_text("\n".join(lines) + "\n")
+  return path
+
+
+def write_collection_report(root: Path, reference: str = "t-soft") -> Path:
+  """root/summary.md: every study's test scores, and each method against `reference`.
+
+  Per study: the mean test score with its 95% CI, raw and normalised (per study by the
+  min and max over its agents, the paper's Fig. 5), the number of seeds, and the p-value
+  of Welch's t-test of the method's raw scores against the reference method's.
+  """
+  root = Path(root)
+  lines = [
+    "# Test scores of every study",
+    "",
+    "Score of an agent: the median return of its deterministic policy over the test episodes.",
+    "Mean over seeds with the 95% CI (Student-t); normalised per study by the min and max",
+    f"score over its agents; p: Welch's t-test of the raw scores against {reference}'s.",
+    "",
+  ]
+  for path in study_dirs(root):
+    _, raw, normalised = scores_by_method(path)
+    rows = read_csv(path / EPISODES_FILE)
+    lines += [
+      f"## {path.name}",
+      "",
+      provenance_line(path),
+      "",
+      f"Learning per agent: {_learning_steps(rows)}.",
+      "",
+      f"| method | seeds | mean score | 95% CI | normalised | 95% CI | below 0.5 |"
+      f" p vs {reference} |",
+      "|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for method in raw:
+      mean, half = mean_ci(raw[method])
+      n_mean, n_half = mean_ci(normalised[method])
+      below = int(np.sum(normalised[method] < 0.5))
+      p = welch_p_value(raw[method], raw[reference]) if reference in raw else float("nan")
+      p_text = "" if method == reference or not np.isfinite(p) else f"{p:.3g}"
+      lines.append(
+        f"| {method} | {len(raw[method])} | {mean:.2f} | ±{half:.2f} | {n_mean:.3f}"
+        f" | ±{n_half:.3f} | {below} | {p_text} |"
+      )
+    lines += ["", *_rate_table(rows), "", *_divergence_table(rows, reference), ""]
+  path = root / SUMMARY_FILE
+  path.write_text("\n".join(lines))
+  return path
+
+
+def _learning_steps(rows: list[dict]) -> str:
+  """'E logged episodes, S steps in them (means over agents)' from episodes.csv rows."""
+  agents = {(r["method"], r["seed"]) for r in rows}
+  if not agents:
+    return "no episodes logged"
+  episodes = len(rows) / len(agents)
+  steps = sum(float(r["length"]) for r in rows) / len(agents)
+  return f"{episodes:.0f} logged episodes, {steps:,.0f} steps in them (means over agents)"
+
+
+def _rate_table(rows: list[dict]) -> list[str]:
+  """tau_i of the methods whose targets blend (tau < 1): the evidence of the paper's Fig. 6."""
+  import tsoft_jax
+
+  lines = [
+    "tau_i over the leaves of each target: the episode means of their mean / max / min,",
+    "averaged over agents and episodes, [lowest, highest episode]; then the share of episodes",
+    "in which the mean is below the design tau, the max above it, the min below it. Methods",
+    "with tau = 1 copy (tau_i = 1) and are left out.",
+    "",
+    "| method | tau | network | mean tau_i | max tau_i | min tau_i | mean < tau | max > tau"
+    " | min < tau |",
+    "|---|---:|---|---:|---:|---:|---:|---:|---:|",
+  ]
+  by_method = defaultdict(list)
+  for r in rows:
+    by_method[r["method"]].append(r)
+  for method, method_rows in by_method.items():
+    tau = tsoft_jax.preset(method).tau
+    if tau >= 1:
+      continue
+    for network in ("value", "policy"):
+      stats = {
+        stat: np.asarray([float(r[f"{network}_rate_{stat}"]) for r in method_rows])
+        for stat in ("mean", "max", "min")
+      }
+      cells = [f"{v.mean():.6f} [{v.min():.6f}, {v.max():.6f}]" for v in stats.values()]
+      shares = [
+        np.mean(stats["mean"] < tau),
+        np.mean(stats["max"] > tau),
+        np.mean(stats["min"] < tau),
+      ]
+      lines.append(
+        f"| {method} | {tau:g} | {network} | {' | '.join(cells)} | "
+        + " | ".join(f"{x:.3f}" for x in shares)
+        + " |"
+      )
+  return lines
+
+
+def _divergence_table(rows: list[dict], reference: str) -> list[str]:
+  """The divergence of the targets per method (the paper's Fig. 7), against `reference`'s."""
+  curves = per_seed_curves(rows, "divergence")
+  lines = [
+    "Divergence mean|theta - phi| + mean|eta - zeta| (per agent: its mean over episodes;",
+    "mean over seeds with the 95% CI); 'episodes <= ref' is the share of episodes in which",
+    f"the seed-mean divergence of {reference} is at most the method's (over the episodes every",
+    "seed logged).",
+    "",
+    f"| method | divergence | 95% CI | {reference} / method | episodes <= ref |",
+    "|---|---:|---:|---:|---:|",
+  ]
+  ref = curves.get(reference)
+  ref_mean = None
+  if ref:
+    length = min(len(c) for c in ref)
+    ref_mean = np.stack([c[:length] for c in ref]).mean(0)
+  for method, method_curves in curves.items():
+    per_agent = [float(np.mean(c)) for c in method_curves if len(c)]
+    mean, half = mean_ci(per_agent)
+    ratio = share = ""
+    if ref_mean is not None and method != reference and mean > 0:
+      ratio = f"{mean_ci([float(np.mean(c)) for c in ref if len(c)])[0] / mean:.3f}"
+      length = min(len(ref_mean), *(len(c) for c in method_curves))
+      curve = np.stack([c[:length] for c in method_curves]).mean(0)
+      share = f"{float(np.mean(ref_mean[:length] <= curve)):.3f}"
+    lines.append(f"| {method} | {mean:.4g} | ±{half:.2g} | {ratio} | {share} |")
+  return lines

@@ -1,0 +1,62 @@
+"""The states and diagnostics of the t-soft update, shared by the pytree and packed forms."""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import chex
+import jax
+
+
+class TSoftState(NamedTuple):
+  """Per-leaf statistics of the t-soft update.
+
+  Each field is a pytree with the structure of the parameters holding one
+  float32 (or int32) scalar per leaf (None where the parameters have None).
+
+  Attributes:
+    weight_sum: W_i, the decayed sum of past Student-t weights (eq. 10).
+    sigma2: sigma^2_i, the running scale of Delta^2_i (eq. 12).
+    rate: tau_i applied at the last update (eq. 11), for diagnostics; it holds
+      tau before the first update.
+    skipped: how many updates of the leaf were rejected because the online
+      leaf was not finite.
+  """
+
+  weight_sum: chex.ArrayTree
+  sigma2: chex.ArrayTree
+  rate: chex.ArrayTree
+  skipped: chex.ArrayTree
+
+
+class PackedTSoftState(NamedTuple):
+  """`TSoftState` for a `PackedTree`: each field is a vector over the packed leaves.
+
+  Field k of each vector belongs to `layout.paths[k]`; the meanings are those of
+  `TSoftState` (W_i, sigma^2_i, the last tau_i, the skipped count).
+  `PackedLayout.state_to_tree` / `state_from_tree` convert to and from it.
+  """
+
+  weight_sum: jax.Array
+  sigma2: jax.Array
+  rate: jax.Array
+  skipped: jax.Array
+
+
+class LeafDiagnostics(NamedTuple):
+  """What an update measured on its inputs, per leaf (`return_diagnostics=True`).
+
+  For the pytree update each field has the parameters' structure (one scalar per
+  leaf); for the packed update it is a vector over the packed leaves. Delta^2_i is
+  the update's own reduction; mean |theta_i - phi_i| is a second reduction over the
+  same inputs, computed only when diagnostics are asked for (XLA:CPU does not fuse
+  the two into one pass; benchmarks/RESULTS.md measures it).
+
+  Attributes:
+    delta2: Delta^2_i = mean((theta_i - phi_i)^2) before the update (eq. 9).
+    mean_abs_diff: mean |theta_i - phi_i| before the update (the divergence of the
+      paper's Fig. 7, per leaf).
+  """
+
+  delta2: Any
+  mean_abs_diff: Any
