@@ -1,9 +1,10 @@
 """The pytree t-soft update of this checkout against the one of an earlier git revision.
 
-Loads `tsoft_jax/_update.py` as it was at REV (default: ce749e9, before the packed layout)
-into a module of its own and times both, in-scan (200 updates in one `lax.scan`), interleaved
-in one process, `--runs` times each, on the trees of `bench_update.py`. It checks that a
-change did not slow the pytree path (the machine is noisy: compare the spread of the runs).
+Loads the `tsoft_jax` package as it was at REV (default: ce749e9, before the packed layout)
+under another name and times both updates (each with its default rule), in-scan (200 updates
+in one `lax.scan`), interleaved in one process, `--runs` times each, on the trees of
+`bench_update.py`. It checks that a change did not slow the pytree path (the machine is
+noisy: compare the spread of the runs).
 
   python benchmarks/bench_update_vs_rev.py [--rev REV] [--runs 4]
 """
@@ -27,17 +28,29 @@ import tsoft_jax
 
 
 def load_revision(rev: str):
-  source = subprocess.run(
-    ["git", "show", f"{rev}:tsoft_jax/_update.py"],
+  """The `tsoft_jax` package as it was at `rev`, imported as a package of another name.
+
+  Revisions up to 0.2 kept the update in one module; from 0.3 it imports the package's
+  other modules, so the whole package is taken (`git archive`) and its imports renamed.
+  """
+  root = Path(tempfile.mkdtemp())
+  archive = subprocess.run(
+    ["git", "archive", rev, "tsoft_jax"],
     check=True,
     capture_output=True,
-    text=True,
-    cwd=Path(__file__).parent,
+    cwd=Path(__file__).resolve().parent.parent,
   ).stdout
-  path = Path(tempfile.mkdtemp()) / "update_at_rev.py"
-  path.write_text(source)
-  spec = importlib.util.spec_from_file_location("update_at_rev", path)
+  subprocess.run(["tar", "-x", "-C", str(root)], input=archive, check=True)
+  name = "tsoft_jax_at_rev"
+  (root / "tsoft_jax").rename(root / name)
+  for path in (root / name).glob("*.py"):
+    text = path.read_text().replace("from tsoft_jax", f"from {name}")
+    path.write_text(text.replace("import tsoft_jax", f"import {name}"))
+  spec = importlib.util.spec_from_file_location(
+    name, root / name / "__init__.py", submodule_search_locations=[str(root / name)]
+  )
   module = importlib.util.module_from_spec(spec)
+  sys.modules[name] = module
   spec.loader.exec_module(module)
   return module
 
@@ -56,9 +69,6 @@ def main() -> None:
     ("1M", bench.flat_tree(key, 1 << 20), None),
   ):
     target = jax.tree.map(lambda x: x + 0.01, tree)
-    state = tsoft_jax.init_tsoft_state(target, bench.TAU)
-    if agents:
-      state = jax.tree.map(lambda x, n=agents: jnp.broadcast_to(x, (n,)), state)
     wrap = jax.vmap if agents else (lambda f: f)
     times = {"old": [], "new": []}
     for _ in range(args.runs):
@@ -68,7 +78,9 @@ def main() -> None:
           return module.tsoft_incremental_update(o, t, s, bench.TAU, bench.NU)
 
         compiled = jax.jit(wrap(bench.in_scan(update, 2)))
-        carry_state = module.TSoftState(*state)
+        carry_state = module.init_tsoft_state(target, bench.TAU)  # each revision's own state
+        if agents:
+          carry_state = jax.tree.map(lambda x, n=agents: jnp.broadcast_to(x, (n,)), carry_state)
         seconds = bench.timed(compiled, (tree, target, carry_state), 7, bench.SCAN_STEPS)
         times[label].append(f"{seconds * 1e6:.1f}")
     print(f"| {name} | {' / '.join(times['old'])} | {' / '.join(times['new'])} |", flush=True)

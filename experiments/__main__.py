@@ -78,6 +78,7 @@ def _study_args(p: argparse.ArgumentParser) -> None:
   from experiments.config import (
     BACKENDS,
     POLICY_REGULARIZERS,
+    TARGET_RULES,
     AgentConfig,
     NetworkConfig,
     StudyConfig,
@@ -100,8 +101,13 @@ def _study_args(p: argparse.ArgumentParser) -> None:
   p.add_argument("--test-episodes", type=_positive_int, default=study.test_episodes)
   p.add_argument("--policy-regularizer", choices=POLICY_REGULARIZERS,
                  default=agent.policy_regularizer)  # fmt: skip
-  p.add_argument("--target-eps", type=_non_negative_float, default=agent.target_eps,
-                 help="t-soft's epsilon in w_i (eq. 8; the authors' code: 1e-8)")  # fmt: skip
+  p.add_argument("--target-rule", choices=TARGET_RULES, default="paper",
+                 help="t-soft's rule: paper (eq. 8 without epsilon, sigma^2 warm start; the"
+                 " default), alg1 (Alg. 1's initialisation), mdrl (the MDRL code's epsilon in"
+                 " the ratio, as the 2026-12-14 studies)")  # fmt: skip
+  p.add_argument("--target-eps", type=_non_negative_float, default=None,
+                 help="t-soft's epsilon in the ratio of eq. 8 (default: the rule's; paper 0,"
+                 " mdrl 1e-8)")  # fmt: skip
   p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -152,10 +158,19 @@ def _config(args, task: str, methods, episodes: int):
     methods=tuple(methods),
     seeds=args.seeds,
     network=NetworkConfig(hidden_layers=args.hidden_layers, hidden_units=args.hidden_units),
-    agent=AgentConfig(policy_regularizer=args.policy_regularizer, target_eps=args.target_eps),
+    agent=AgentConfig(policy_regularizer=args.policy_regularizer, **_rule_fields(args)),
     chunk_steps=args.chunk_steps,
     test_episodes=args.test_episodes,
   )
+
+
+def _rule_fields(args) -> dict:
+  from experiments.config import target_rule
+
+  fields = target_rule(args.target_rule)
+  if args.target_eps is not None:
+    fields["target_eps"] = args.target_eps
+  return fields
 
 
 def _finish(out_dir: Path) -> None:

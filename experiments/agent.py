@@ -310,14 +310,13 @@ def learn(
     method.tau,
     method.nu,
     eps=agent.target_eps,
+    warm_start=agent.target_warm_start,
     return_diagnostics=True,
   )
   # The divergence after the update, from the update's diagnostics (on its inputs): per leaf,
-  # theta - phi' = (1 - tau_i)(theta - phi), with tau_i = 0 on a step that does not update.
-  # (Reading phi' again would be another pass, and makes XLA copy phi on every step.)
-  updated = jnp.mod(n_updates, method.period) == 0
-  applied = jax.tree.map(lambda rate: jnp.where(updated, rate, 0.0), tsoft.rate)
-  after = jax.tree.map(lambda mad, rate: mad * (1.0 - rate), measured.mean_abs_diff, applied)
+  # theta - phi' = (1 - tau_i)(theta - phi), with the tau_i applied (0 on a step that does
+  # not update). (Reading phi' again would be another pass, and makes XLA copy phi.)
+  after = jax.tree.map(lambda mad, rate: mad * (1.0 - rate), measured.mean_abs_diff, measured.rate)
   if learning is not None:
     target = jax.tree.map(lambda new, old: jnp.where(learning, new, old), target, state.target)
     tsoft = jax.tree.map(lambda new, old: jnp.where(learning, new, old), tsoft, state.tsoft)

@@ -162,10 +162,13 @@ class AgentConfig:
     beta_td: the TD regularisation gain (on |delta|).
     policy_regularizer: "ppo-rpe" (docs/algorithm.md §4.4, a reconstruction) or "signed-clip"
       (the co-author's code).
-    target_eps: the t-soft update's epsilon, w_i = (nu + 1) / (nu + Delta^2_i / (sigma^2_i +
-      eps)) (eq. 8; 1e-8 in the co-author's code). It is a floor under sigma^2_i: once the
-      leaves' Delta^2_i fall far below it, w_i -> (nu + 1) / nu and t-soft acts as the soft
-      update (docs/reproduction.md measured it so).
+    target_eps: the epsilon in the t-soft update's ratio, w_i = (nu + 1) / (nu + Delta^2_i /
+      (sigma^2_i + eps)) (eq. 8): 0, the library's default, is the paper's rule; 1e-8 is the
+      MDRL code's, a floor under sigma^2_i that pins w_i at (nu + 1) / nu once Delta^2_i falls
+      far below it, as at this agent's step sizes (docs/reproduction.md, 2026-12-14).
+    target_warm_start: the t-soft update's sigma^2 warm start (the library's default), or
+      Alg. 1's initialisation (False; the MDRL code's and tsoft_jax 0.3's). `TARGET_RULES`
+      names the combinations. Traced per agent like `target_eps` (1.0 / 0.0).
   """
 
   gamma: float = 0.99
@@ -175,11 +178,23 @@ class AgentConfig:
   ppo_epsilon: float = 0.1
   beta_de: float = 0.01
   beta_td: float = 0.01
-  target_eps: float = 1e-8
+  target_eps: float = tsoft_jax.RULES["paper"]["eps"]
+  target_warm_start: bool = tsoft_jax.RULES["paper"]["warm_start"]
   policy_regularizer: str = struct.field(pytree_node=False, default="ppo-rpe")
 
 
 POLICY_REGULARIZERS = ("ppo-rpe", "signed-clip")
+# The t-soft rules by name (`tsoft_jax.RULES`): "paper" (the default), "alg1" (no warm start),
+# "mdrl" (the MDRL code's epsilon in the ratio, as the 2026-12-14 studies ran).
+TARGET_RULES = tuple(tsoft_jax.RULES)
+
+
+def target_rule(name: str) -> dict:
+  """AgentConfig fields of a named t-soft rule: {"target_eps", "target_warm_start"}."""
+  if name not in tsoft_jax.RULES:
+    raise ValueError(f"unknown t-soft rule {name!r}; valid: {', '.join(TARGET_RULES)}")
+  rule = tsoft_jax.RULES[name]
+  return {"target_eps": rule["eps"], "target_warm_start": rule["warm_start"]}
 
 
 def validate_agent_config(config: AgentConfig) -> None:

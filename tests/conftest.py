@@ -1,6 +1,13 @@
 """Shared test fixtures, and the physics check that runs before any test."""
 
+import sys
+from pathlib import Path
+
 import pytest
+
+# The helper modules beside the tests (streams.py, record_mdrl_trajectory.py) import by name
+# (pytest's importlib mode puts no test folder on sys.path).
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
 def pytest_configure(config):

@@ -25,19 +25,21 @@ import numpy as np
 # Run as a script, only tests/ is on the path: experiments/ runs from the checkout.
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from experiments.config import NetworkConfig, StudyConfig, TaskConfig
+from experiments.config import AgentConfig, NetworkConfig, StudyConfig, TaskConfig, target_rule
 from experiments.study import resolved
 from experiments.train import make_train
 
 STEPS = 300
 
 
-def reference_config() -> StudyConfig:
+def reference_config(rule: str = "mdrl") -> StudyConfig:
+  # The recording ran tsoft_jax's only rule of its day, the MDRL code's ("mdrl").
   return resolved(
     StudyConfig(
       task=TaskConfig("double_pendulum", None, episode_length=100, episodes=50),
       seeds=2,
       network=NetworkConfig(hidden_layers=2, hidden_units=16),
+      agent=AgentConfig(**target_rule(rule)),
       chunk_steps=STEPS,
     )
   )
@@ -49,9 +51,9 @@ def per_agent_abs_sum(tree) -> np.ndarray:
   )
 
 
-def run(sharded: bool = False) -> dict:
+def run(sharded: bool = False, rule: str = "mdrl") -> dict:
   """The run's numbers; `sharded` places the agents with `agent_sharding` (all devices)."""
-  config = reference_config()
+  config = reference_config(rule)
   trainer = make_train(config)
   seeds, specs = config.agent_inputs()
   init, run_chunk = jax.jit(trainer.init), jax.jit(trainer.run_chunk)

@@ -9,6 +9,7 @@ from experiments.config import (
   NetworkConfig,
   OptimizerConfig,
   TaskConfig,
+  target_rule,
   validate_agent_config,
 )
 
@@ -24,11 +25,16 @@ def test_paper_defaults():
   assert TASK_EPISODES["halfcheetah"] == 1500 and TASK_EPISODES["ant"] == 1500
   assert TaskConfig().episode_budget == 150 and TaskConfig(task="ant").episode_budget == 1500
   assert TaskConfig(episodes=3).episode_budget == 3
+  # t-soft's rule: the library's default, the paper's (no epsilon, the sigma^2 warm start).
+  assert (agent.target_eps, agent.target_warm_start) == (0.0, True)
+  assert target_rule("mdrl") == {"target_eps": 1e-8, "target_warm_start": False}
+  with pytest.raises(ValueError, match="paper, alg1, mdrl"):
+    target_rule("code")
 
 
 def test_static_fields_are_not_leaves_and_floats_are():
   assert jax.tree.leaves(NetworkConfig()) == [] and jax.tree.leaves(TaskConfig()) == []
-  assert len(jax.tree.leaves(AgentConfig())) == 8  # the regulariser's name is static
+  assert len(jax.tree.leaves(AgentConfig())) == 9  # the regulariser's name is static
   assert len(jax.tree.leaves(OptimizerConfig())) == 6
   # Sweepable floats trace under vmap while the static fields stay Python values.
   lrs = jax.numpy.array([1e-4, 3e-4])

@@ -27,7 +27,8 @@ def _load_reference_module():
 # The CPU's vector width changes XLA:CPU's rounding: the recording machine's one-device run
 # is bit-for-bit the program's own on that machine, but on a 2-core Intel Xeon with AVX-512
 # (2026-12-16, the versions of constraints.txt) one agent's parameter sum differs by 1.8e-6
-# relative after 300 steps. A formula change moves these sums by far more.
+# relative after 300 steps. A change of rule moves them by more: the paper's rule instead of
+# the recorded MDRL one moved the t-soft agents' sums by 1.4e-5 and 1.9e-3 (same machine).
 ONE_DEVICE_RTOL = 5e-6
 
 

@@ -264,3 +264,16 @@ def test_leaf_stats_reads_a_studys_checkpoint(tmp_path, capsys):
   rows = [line for line in text.splitlines() if line.startswith("| `['value']['value']['kernel']`")]
   assert len(rows) == 1 and rows[0].split(" | ")[1] == "8"  # the 8 hidden units
   assert leaf_stats.main([str(tmp_path)]) == 2 and "no checkpoint" in capsys.readouterr().err
+
+
+def test_a_config_written_before_the_rule_fields_reads_as_the_mdrl_rule_it_ran():
+  root = Path(__file__).resolve().parent.parent / "results" / "2026-12-14"
+  for name in ("swingup", "ant"):  # without target_eps, and with it but no warm start
+    written = json.loads((root / name / "config.json").read_text())["study"]
+    assert "target_warm_start" not in written["agent"]
+    agent = study.config_from_dict(written).agent
+    assert (agent.target_eps, agent.target_warm_start) == (1e-8, False), name
+  # What a study writes today reads back as itself.
+  config = tiny_config()
+  assert study.config_from_dict(study.config_to_dict(config)) == config
+  assert config.agent.target_warm_start is True

@@ -188,22 +188,33 @@ def test_agent_hyperparameters_are_traced_per_agent():
   )
 
 
-def test_target_eps_reaches_the_tsoft_update():
-  # t-soft's epsilon is a floor under sigma^2: far above the leaves' Delta^2 it pins w_i at
-  # (nu + 1) / nu and tau_i at tau; far below, tau_i moves with Delta^2 / sigma^2.
+def test_the_target_rule_reaches_the_tsoft_update():
+  # The MDRL code's epsilon is a floor under sigma^2: far above the leaves' Delta^2 it pins
+  # w_i at (nu + 1) / nu and tau_i at tau; the paper's rule (the default) lets tau_i move
+  # with Delta^2 / sigma^2. Both are traced per agent: one program runs both.
   config, _trainer, init, run_chunk = cartpole_trainer()
   seeds, specs = config.agent_inputs()
   assert config.grid[3] == ("t-soft", 1)
-  swept = specs._replace(agent=specs.agent.replace(target_eps=jnp.array([1e-8, 1e-8, 1e-8, 0.0])))
-  default_run = run_chunk(init(seeds, specs), specs)
-  swept_run = run_chunk(init(seeds, swept), swept)
+  mdrl = specs._replace(
+    agent=specs.agent.replace(target_eps=jnp.full(4, 1e-8), target_warm_start=jnp.zeros(4))
+  )
+  paper_at_3 = mdrl._replace(
+    agent=mdrl.agent.replace(
+      target_eps=jnp.array([1e-8, 1e-8, 1e-8, 0.0]),
+      target_warm_start=jnp.array([0.0, 0.0, 0.0, 1.0]),
+    )
+  )
+  mdrl_run = run_chunk(init(seeds, mdrl), mdrl)
+  mixed_run = run_chunk(init(seeds, paper_at_3), paper_at_3)
   same = lambda tree, i: jax.tree.map(lambda x: x[i], tree)
-  chex.assert_trees_all_equal(same(swept_run.agent, 2), same(default_run.agent, 2))
+  chex.assert_trees_all_equal(same(mixed_run.agent, 2), same(mdrl_run.agent, 2))
 
   def spread(run):  # mean |tau_i - tau| over agent 3's leaves
     return float(np.mean([np.abs(r[3] - 0.5) for r in jax.tree.leaves(run.agent.tsoft.rate)]))
 
-  assert spread(swept_run) > 2 * spread(default_run)
+  assert spread(mixed_run) > 2 * spread(mdrl_run)
+  # The default config is the paper's rule.
+  assert float(specs.agent.target_eps[3]) == 0.0 and float(specs.agent.target_warm_start[3]) == 1
 
 
 def test_log_row_is_built_by_name():

@@ -44,7 +44,7 @@ def test_one_step_by_hand():
   target = {"a": jnp.array([0.0, 1.0])}
   state = tsoft_jax.init_tsoft_state(target, 0.5, sigma2_init=0.25)
   new_target, new_state = tsoft_jax.tsoft_incremental_update(
-    online, target, state, 0.5, 1.0, eps=0.0
+    online, target, state, 0.5, 1.0, **tsoft_jax.RULES["alg1"]
   )
   np.testing.assert_allclose(new_target["a"], [2 / 13, 1 + 4 / 13], rtol=1e-6)
   np.testing.assert_allclose(new_state.rate["a"], 2 / 13, rtol=1e-6)

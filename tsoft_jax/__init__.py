@@ -9,6 +9,7 @@ from tsoft_jax._packed import PackedLayout, PackedTree, network_divergence, pack
 from tsoft_jax._presets import PRESETS, TargetUpdateConfig, preset, stack_configs
 from tsoft_jax._types import LeafDiagnostics, PackedTSoftState, TSoftState
 from tsoft_jax._update import (
+  RULES,
   init_packed_tsoft_state,
   init_tsoft_state,
   tsoft_incremental_update,
@@ -16,10 +17,11 @@ from tsoft_jax._update import (
   tsoft_statistics,
 )
 
-__version__ = "0.3.0"
+__version__ = "0.4.0"
 
 __all__ = [
   "PRESETS",
+  "RULES",
   "LeafDiagnostics",
   "PackedLayout",
   "PackedTSoftState",

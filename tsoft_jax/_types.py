@@ -21,19 +21,24 @@ class TSoftState(NamedTuple):
       tau before the first update.
     skipped: how many updates of the leaf were rejected because the online
       leaf was not finite.
+    count: k_i, the updates of sigma^2_i since it (re)started, for the warm start:
+      sigma^2_i starts from the first non-zero Delta^2_i (k_i = 0) and its rate has
+      a floor of 1 / (k_i + 1); k_i starts again while the leaf stands still
+      (Delta^2_i = 0). Counted, but not read, without the warm start.
   """
 
   weight_sum: chex.ArrayTree
   sigma2: chex.ArrayTree
   rate: chex.ArrayTree
   skipped: chex.ArrayTree
+  count: chex.ArrayTree
 
 
 class PackedTSoftState(NamedTuple):
   """`TSoftState` for a `PackedTree`: each field is a vector over the packed leaves.
 
   Field k of each vector belongs to `layout.paths[k]`; the meanings are those of
-  `TSoftState` (W_i, sigma^2_i, the last tau_i, the skipped count).
+  `TSoftState` (W_i, sigma^2_i, the last tau_i, the skipped count, k_i).
   `PackedLayout.state_to_tree` / `state_from_tree` convert to and from it.
   """
 
@@ -41,6 +46,7 @@ class PackedTSoftState(NamedTuple):
   sigma2: jax.Array
   rate: jax.Array
   skipped: jax.Array
+  count: jax.Array
 
 
 class LeafDiagnostics(NamedTuple):
@@ -56,7 +62,11 @@ class LeafDiagnostics(NamedTuple):
     delta2: Delta^2_i = mean((theta_i - phi_i)^2) before the update (eq. 9).
     mean_abs_diff: mean |theta_i - phi_i| before the update (the divergence of the
       paper's Fig. 7, per leaf).
+    rate: tau_i as applied on this call: 0 for a leaf whose update was skipped (not
+      finite) and on a step that `tsoft_periodic_update` does not update, so
+      theta_i - phi_i' = (1 - rate) (theta_i - phi_i) on every call.
   """
 
   delta2: Any
   mean_abs_diff: Any
+  rate: Any

@@ -9,7 +9,7 @@ scale sigma_i) and grows when it stays close.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NamedTuple
 
 import chex
 import jax
@@ -21,6 +21,20 @@ from tsoft_jax._packed import PackedLayout, PackedTree
 from tsoft_jax._types import LeafDiagnostics, PackedTSoftState, TSoftState
 
 _STAT_DTYPE = jnp.float32
+_TINY = float(jnp.finfo(_STAT_DTYPE).tiny)  # the smallest normal float32
+_HUGE = float(jnp.finfo(_STAT_DTYPE).max)
+_COUNT_CAP = 2**30  # k_i stops counting there (its floor 1/(k+1) is long gone)
+
+# The rules, by name: keyword arguments of `tsoft_incremental_update`.
+RULES: dict[str, dict[str, Any]] = {
+  # The paper's eq. 8 (no epsilon in the ratio) with the sigma^2 warm start: the default.
+  "paper": {"eps": 0.0, "warm_start": True},
+  # The paper's eq. 8 and Alg. 1 literally: sigma^2 starts at `sigma2_init`.
+  "alg1": {"eps": 0.0, "warm_start": False},
+  # The MDRL code's epsilon in the ratio, w = (nu + 1) / (nu + Delta^2 / (sigma^2 + 1e-8)),
+  # sigma^2 from 1e-8: tsoft_jax 0.3's rule (and the 2026-12-14 studies').
+  "mdrl": {"eps": 1e-8, "warm_start": False},
+}
 
 
 def init_tsoft_state(
@@ -44,11 +58,13 @@ def init_tsoft_state(
       A `PackedTree` gives a `PackedTSoftState`.
     tau: the default update rate, in (0, 1]. May be traced (a concrete value
       is checked; a traced one cannot be).
-    sigma2_init: initial sigma^2_i (the paper's "sigma_i = epsilon << 1").
+    sigma2_init: initial sigma^2_i (the paper's "sigma_i = epsilon << 1"). Read
+      only without the warm start (`warm_start=False`): with it, sigma^2_i starts
+      from the leaf's first non-zero Delta^2_i.
 
   Returns:
     A `TSoftState` with W_i = (1 - tau) / tau, sigma^2_i = sigma2_init,
-    tau_i = tau and no skipped updates for every leaf. Every leaf is a buffer
+    tau_i = tau, no skipped updates and k_i = 0 for every leaf. Every leaf is a buffer
     of its own, so the state can be donated to a jitted step.
   """
   _validation.check_tau(tau)
@@ -72,6 +88,7 @@ def init_tsoft_state(
     sigma2=per_leaf(jnp.asarray(sigma2_init, _STAT_DTYPE)),
     rate=per_leaf(tau),
     skipped=per_leaf(jnp.zeros((), jnp.int32)),
+    count=per_leaf(jnp.zeros((), jnp.int32)),
   )
 
 
@@ -79,23 +96,43 @@ def _rates(
   delta2: jax.Array,
   weight_sum: jax.Array,
   sigma2: jax.Array,
+  count: jax.Array,
   tau: jax.Array,
   inv_nu: jax.Array,
-  eps: float,
-) -> tuple[jax.Array, jax.Array, jax.Array]:
-  """tau_i, the new sigma^2_i and the new W_i from Delta^2_i (eqs. 8, 10-12).
+  eps: jax.Array,
+  warm: jax.Array,
+) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+  """tau_i and the new sigma^2_i, W_i and k_i from Delta^2_i (eqs. 8, 10-12).
 
   w_i = (nu + 1) / (nu + x) is written as (1 + 1/nu) / (1 + x/nu), which is
-  finite at nu = inf and gives w_i = 1 exactly there.
+  finite at nu = inf and gives w_i = 1 exactly there. x = Delta^2 / (sigma^2 + eps)
+  is kept finite: its divisor is at least the smallest normal float and x at most
+  the largest float, so 0/0, an underflowed sigma^2 and Inf give no NaN.
+
+  The warm start (`warm`): sigma^2_i restarts from Delta^2_i when k_i = 0 (the first
+  move of the leaf) or when it has underflowed, and its rate has a floor of
+  1 / (k_i + 1), so over its first updates it is the running mean of Delta^2_i
+  rather than an average that only grows by (1 + tau nu) per update while the
+  weights reject. A leaf that does not move (Delta^2_i = 0) gives no evidence of its
+  scale: W_i and sigma^2_i stay, and k_i starts again.
   """
-  x = delta2 / (sigma2 + eps)
+  moved = delta2 > 0
+  restart = warm & moved & ((count == 0) | (sigma2 < _TINY))
+  sigma2 = jnp.where(restart, delta2, sigma2)
+  count = jnp.where(restart, 0, count)
+  x = jnp.minimum(delta2 / jnp.maximum(sigma2 + eps, _TINY), _HUGE)
   weight = (1.0 + inv_nu) / (1.0 + x * inv_nu)
   # W_i = 0 only when tau = 1: the hard update, whatever w_i (even w_i = 0).
   rate = jnp.where(weight_sum > 0, weight / (weight_sum + weight), 1.0)
   rate_sigma = tau * weight / (1.0 + inv_nu)
+  rate_sigma = jnp.where(warm, jnp.maximum(rate_sigma, 1.0 / (count + 1.0)), rate_sigma)
   new_sigma2 = (1.0 - rate_sigma) * sigma2 + rate_sigma * delta2
   new_weight_sum = (1.0 - tau) * (weight_sum + weight)
-  return rate, new_sigma2, new_weight_sum
+  still = warm & ~moved
+  new_sigma2 = jnp.where(still, sigma2, new_sigma2)
+  new_weight_sum = jnp.where(still, weight_sum, new_weight_sum)
+  new_count = jnp.where(still, 0, jnp.minimum(count + 1, _COUNT_CAP))
+  return rate, new_sigma2, new_weight_sum, new_count
 
 
 def tsoft_incremental_update(
@@ -105,7 +142,8 @@ def tsoft_incremental_update(
   tau: chex.Numeric,
   nu: chex.Numeric,
   *,
-  eps: float = 1e-8,
+  eps: chex.Numeric = 0.0,
+  warm_start: chex.Numeric = True,
   return_diagnostics: bool = False,
 ) -> tuple[chex.ArrayTree, TSoftState] | tuple[chex.ArrayTree, TSoftState, LeafDiagnostics]:
   """One t-soft update of a target network (Alg. 1, l. 9-16).
@@ -116,9 +154,24 @@ def tsoft_incremental_update(
     w_i       = (nu + 1) / (nu + Delta^2_i / (sigma^2_i + eps)) (eq. 8)
     tau_i     = w_i / (W_i + w_i)                               (eq. 11)
     phi_i    <- (1 - tau_i) phi_i + tau_i theta_i               (eq. 11)
-    sigma^2_i <- (1 - tau w_i nu/(nu+1)) sigma^2_i
-                 + tau w_i nu/(nu+1) Delta^2_i                  (eq. 12)
+    sigma^2_i <- (1 - r_i) sigma^2_i + r_i Delta^2_i,
+                 r_i = tau w_i nu/(nu+1)                        (eq. 12)
     W_i      <- (1 - tau) (W_i + w_i)                           (eq. 10)
+
+  The paper's rule has no epsilon in the ratio (`eps=0`, the default): w_i =
+  (nu + 1) / (nu + Delta^2_i / sigma^2_i). The MDRL code's epsilon in the ratio
+  (`eps=1e-8`) is a floor under sigma^2_i: once a leaf's Delta^2_i is far below it,
+  as at an actor-critic's step sizes, w_i is pinned at (nu + 1) / nu and t-soft is
+  the soft update. `RULES` names the three variants (`**tsoft_jax.RULES["mdrl"]`).
+
+  With the warm start (`warm_start=True`, the default) sigma^2_i starts from the
+  leaf's first non-zero Delta^2_i, and r_i has a floor of 1 / (k_i + 1) over the
+  k_i updates since then, so the target follows from the first update at any tau
+  instead of freezing until sigma^2_i has grown to the leaf's scale (by a factor
+  1 + tau nu per update, Alg. 1 taken literally: `warm_start=False`). A leaf that
+  does not move (Delta^2_i = 0) keeps its W_i and sigma^2_i, and starts its
+  warm start again when it moves. The guards keep 0/0, an underflowed sigma^2_i
+  and Inf from producing a non-finite value or a leaf stuck for good.
 
   With `nu = inf` every w_i is 1 and tau_i = tau: the soft update
   (`optax.incremental_update`). With `tau = 1`, W_i = 0 and tau_i = 1: the
@@ -138,9 +191,13 @@ def tsoft_incremental_update(
     ...     online, target, state, tau=0.5, nu=float("inf"))
     >>> soft["w"].tolist()
     [0.5, 0.5, 0.5, 0.5]
-    >>> robust, state = tsoft_jax.tsoft_incremental_update(
-    ...     online, target, state, tau=0.5, nu=1.0)
-    >>> bool(robust["w"][0] < 1e-6)  # a jump far above sigma is rejected
+    >>> for step in range(1, 11):  # steps of 0.01: the target follows at about tau
+    ...     online = {"w": online["w"] + 0.01}
+    ...     target, state = tsoft_jax.tsoft_incremental_update(
+    ...         online, target, state, tau=0.5, nu=1.0)
+    >>> jump = {"w": online["w"] + 1.0}  # one step 100x the others
+    >>> robust, _ = tsoft_jax.tsoft_incremental_update(jump, target, state, tau=0.5, nu=1.0)
+    >>> bool(jnp.all(robust["w"] - target["w"] < 0.01))  # soft would move it by 0.5
     True
 
   Args:
@@ -155,10 +212,15 @@ def tsoft_incremental_update(
       it may be traced (under `jit` or `vmap`), and then it cannot be checked.
     nu: the degrees of freedom, > 0; `math.inf` gives the soft update. May be
       traced, and then it cannot be checked.
-    eps: guards the sigma^2 denominator.
+    eps: the epsilon in the ratio of eq. 8, >= 0: 0 is the paper's rule, 1e-8
+      the MDRL code's. May be traced.
+    warm_start: the sigma^2 warm start (True) or Alg. 1's initialisation, sigma^2
+      from `init_tsoft_state`'s `sigma2_init` (False). May be traced (a bool or
+      a number, non-zero for True), so one program can run both.
     return_diagnostics: also return the `LeafDiagnostics` (Delta^2_i and
-      mean |theta_i - phi_i| before the update): Delta^2_i is the update's own
-      reduction, mean |theta_i - phi_i| a second one over the same inputs.
+      mean |theta_i - phi_i| before the update, and the tau_i applied):
+      Delta^2_i is the update's own reduction, mean |theta_i - phi_i| a second
+      one over the same inputs.
 
   Returns:
     `(new_target, new_state)`, or `(new_target, new_state, diagnostics)` with
@@ -168,7 +230,7 @@ def tsoft_incremental_update(
   Raises:
     ValueError: if the trees' structures or a leaf's shapes differ (for packed
       trees: their layouts or buffer shapes), or if a concrete `tau` is outside
-      (0, 1] or a concrete `nu` is not > 0.
+      (0, 1], a concrete `nu` is not > 0 or a concrete `eps` is not >= 0.
     TypeError: if a leaf is not of a floating dtype, or only one of `online`
       and `target` is packed.
 
@@ -179,26 +241,41 @@ def tsoft_incremental_update(
   """
   _validation.check_tau(tau)
   _validation.check_nu(nu)
-  tau_value = jnp.asarray(tau, _STAT_DTYPE)
-  inv_nu = 1.0 / jnp.asarray(nu, _STAT_DTYPE)
+  _validation.check_eps(eps)
+  _validation.check_warm_start(warm_start)
+  rule = _Rule(
+    tau=jnp.asarray(tau, _STAT_DTYPE),
+    inv_nu=1.0 / jnp.asarray(nu, _STAT_DTYPE),
+    eps=jnp.asarray(eps, _STAT_DTYPE),
+    warm=jnp.asarray(warm_start).astype(bool),
+  )
   if isinstance(online, PackedTree) or isinstance(target, PackedTree):
-    result = _packed_update(online, target, state, tau_value, inv_nu, eps, return_diagnostics)
+    result = _packed_update(online, target, state, rule, return_diagnostics)
   else:
-    result = _tree_update(online, target, state, tau_value, inv_nu, eps, return_diagnostics)
+    result = _tree_update(online, target, state, rule, return_diagnostics)
   return result if return_diagnostics else result[:2]
 
 
-def _leaf_rule(delta2, stats, tau, inv_nu, eps, updatable):
+class _Rule(NamedTuple):
+  """The traced scalars of one update's rule."""
+
+  tau: jax.Array
+  inv_nu: jax.Array
+  eps: jax.Array
+  warm: jax.Array
+
+
+def _leaf_rule(delta2, stats, rule: _Rule, updatable):
   """The per-leaf scalar algebra on stacked vectors; `updatable` masks leaves out.
 
   Returns the applied rates (0 where a leaf is skipped or masked), the new
   statistics and whether each leaf's Delta^2 was finite.
   """
-  weight_sum, sigma2, old_rate, skipped = stats
+  weight_sum, sigma2, old_rate, skipped, count = stats
   finite = jnp.isfinite(delta2)
   take = finite & updatable
-  rate, sigma2_next, weight_sum_next = _rates(
-    jnp.where(finite, delta2, 0.0), weight_sum, sigma2, tau, inv_nu, eps
+  rate, sigma2_next, weight_sum_next, count_next = _rates(
+    jnp.where(finite, delta2, 0.0), weight_sum, sigma2, count, *rule
   )
   applied = jnp.where(take, rate, 0.0)
   new_stats = (
@@ -206,11 +283,12 @@ def _leaf_rule(delta2, stats, tau, inv_nu, eps, updatable):
     jnp.where(take, sigma2_next, sigma2),
     jnp.where(take, rate, old_rate),
     skipped + (~finite).astype(jnp.int32),
+    jnp.where(take, count_next, count),
   )
   return applied, new_stats, take
 
 
-def _tree_update(online, target, state, tau, inv_nu, eps, with_diagnostics):
+def _tree_update(online, target, state, rule, with_diagnostics):
   if not isinstance(state, TSoftState):
     raise TypeError(f"a pytree update needs a TSoftState, got {type(state).__name__}")
   _validation.check_same_structure(online, target, "online", "target")
@@ -230,6 +308,7 @@ def _tree_update(online, target, state, tau, inv_nu, eps, with_diagnostics):
   new_stats = [list(f) for f in stat_leaves]
   delta2_leaves = [None if phi is None else jnp.zeros((), _STAT_DTYPE) for phi in target_leaves]
   abs_leaves = list(delta2_leaves)
+  rate_leaves = list(delta2_leaves)
   if active:
     thetas = [_compute_view(online_leaves[i], target_leaves[i]) for i in active]
     phis = [_compute_view(target_leaves[i], target_leaves[i]) for i in active]
@@ -239,30 +318,34 @@ def _tree_update(online, target, state, tau, inv_nu, eps, with_diagnostics):
       [jnp.mean(jnp.square(t - p)).astype(_STAT_DTYPE) for t, p in zip(thetas, phis, strict=True)]
     )
     stats = tuple(jnp.stack([jnp.asarray(f[i]) for i in active]) for f in stat_leaves)
-    applied, updated_stats, take = _leaf_rule(
-      delta2, stats, tau, inv_nu, eps, jnp.ones(delta2.shape, bool)
-    )
+    applied, updated_stats, take = _leaf_rule(delta2, stats, rule, jnp.ones(delta2.shape, bool))
     for k, i in enumerate(active):
       theta, phi = thetas[k], phis[k]
       r = applied[k].astype(phi.dtype)
       # The expression of optax.incremental_update, so nu = inf matches it to
-      # rounding; the select masks theta's NaN/Inf on a skipped leaf.
-      blended = jnp.where(take[k], r * theta + (1.0 - r) * phi, phi)
+      # rounding; the select masks theta's NaN/Inf on a skipped leaf and, under the
+      # warm start, keeps an element that has not moved exactly (r theta + (1 - r)
+      # theta can round off theta; without it, the formula of tsoft_jax 0.3 as it was).
+      moved = take[k] & ((theta != phi) | ~rule.warm)
+      blended = jnp.where(moved, r * theta + (1.0 - r) * phi, phi)
       new_target[i] = blended.astype(jnp.result_type(target_leaves[i]))
       for field, values in zip(new_stats, updated_stats, strict=True):
         field[i] = values[k]
       delta2_leaves[i] = delta2[k]
+      rate_leaves[i] = applied[k]
       if with_diagnostics:
         abs_leaves[i] = jnp.mean(jnp.abs(theta - phi)).astype(_STAT_DTYPE)
 
   unflatten = lambda leaves: jax.tree.unflatten(treedef, leaves)
   diagnostics = None
   if with_diagnostics:
-    diagnostics = LeafDiagnostics(unflatten(delta2_leaves), unflatten(abs_leaves))
+    diagnostics = LeafDiagnostics(
+      unflatten(delta2_leaves), unflatten(abs_leaves), unflatten(rate_leaves)
+    )
   return unflatten(new_target), TSoftState(*(unflatten(f) for f in new_stats)), diagnostics
 
 
-def _packed_update(online, target, state, tau, inv_nu, eps, with_diagnostics):
+def _packed_update(online, target, state, rule, with_diagnostics):
   if not (isinstance(online, PackedTree) and isinstance(target, PackedTree)):
     raise TypeError(
       "online and target must both be PackedTree or both be ordinary pytrees, got "
@@ -312,19 +395,19 @@ def _packed_update(online, target, state, tau, inv_nu, eps, with_diagnostics):
   # A second reduction over the same inputs, only when asked for (XLA:CPU does not
   # fuse two reductions into one pass; RESULTS.md measures it).
   mean_abs = leaf_means(jnp.abs) if with_diagnostics else None
-  applied, new_stats, take = _leaf_rule(
-    delta2, tuple(state), tau, inv_nu, eps, jnp.asarray(sizes > 0)
-  )
+  applied, new_stats, take = _leaf_rule(delta2, tuple(state), rule, jnp.asarray(sizes > 0))
   if layout.rows:
     r = applied.astype(compute)[row_leaf][:, None]
     keep = take[row_leaf][:, None]
-    blended = jnp.where(keep, r * theta + (1.0 - r) * phi, phi).astype(target_dtype)
+    # As the pytree update: under the warm start an unmoved element stays exact.
+    moved = keep & ((theta != phi) | ~rule.warm)
+    blended = jnp.where(moved, r * theta + (1.0 - r) * phi, phi).astype(target_dtype)
   else:
     blended = target.buffer
   return (
     PackedTree(blended, layout),
     PackedTSoftState(*new_stats),
-    LeafDiagnostics(delta2, mean_abs) if with_diagnostics else None,
+    LeafDiagnostics(delta2, mean_abs, applied) if with_diagnostics else None,
   )
 
 
@@ -340,6 +423,7 @@ def init_packed_tsoft_state(
     sigma2=jnp.full((n,), sigma2_init, _STAT_DTYPE),
     rate=jnp.full((n,), tau, _STAT_DTYPE),
     skipped=jnp.zeros((n,), jnp.int32),
+    count=jnp.zeros((n,), jnp.int32),
   )
 
 
@@ -358,7 +442,8 @@ def tsoft_periodic_update(
   tau: chex.Numeric,
   nu: chex.Numeric,
   *,
-  eps: float = 1e-8,
+  eps: chex.Numeric = 0.0,
+  warm_start: chex.Numeric = True,
   return_diagnostics: bool = False,
 ) -> tuple[chex.ArrayTree, TSoftState] | tuple[chex.ArrayTree, TSoftState, LeafDiagnostics]:
   """The t-soft update applied every `period` steps (the interval n, Alg. 1 l. 8).
@@ -386,9 +471,12 @@ def tsoft_periodic_update(
     period: update every `period` steps, >= 1.
     tau: the default update rate, in (0, 1].
     nu: the degrees of freedom, > 0 (inf: soft update).
-    eps: guards the sigma^2 denominator.
+    eps: the epsilon in eq. 8's ratio (0: the paper's rule; see
+      `tsoft_incremental_update`).
+    warm_start: the sigma^2 warm start (see `tsoft_incremental_update`).
     return_diagnostics: also return the `LeafDiagnostics` of `online` against
-      `target`, measured on every step (also those that do not update).
+      `target`, measured on every step (also those that do not update); their
+      `rate` is the tau_i applied, 0 on a step that does not update.
 
   Returns:
     `(new_target, new_state)`, or `(new_target, new_state, diagnostics)`.
@@ -398,14 +486,23 @@ def tsoft_periodic_update(
 
   def update():
     return tsoft_incremental_update(
-      online, target, state, tau, nu, eps=eps, return_diagnostics=return_diagnostics
+      online,
+      target,
+      state,
+      tau,
+      nu,
+      eps=eps,
+      warm_start=warm_start,
+      return_diagnostics=return_diagnostics,
     )
 
   def keep():
     if not return_diagnostics:
       return target, state
-    # The update itself, for its measurements only (XLA drops the unused blend).
-    return target, state, update()[2]
+    # The update itself, for its measurements only (XLA drops the unused blend); nothing
+    # is applied on this step.
+    measured = update()[2]
+    return target, state, measured._replace(rate=jax.tree.map(jnp.zeros_like, measured.rate))
 
   return jax.lax.cond(jnp.mod(step, period) == 0, update, keep)
 

@@ -109,3 +109,19 @@ def check_period(period: Any) -> None:
   value = _concrete_value(period)
   if value is not None and (math.isnan(value) or value < 1 or value != int(value)):
     raise ValueError(f"period must be a positive integer, got {value}")
+
+
+def check_eps(eps: Any) -> None:
+  value = _concrete_value(eps)
+  if value is not None and not (math.isfinite(value) and value >= 0.0):
+    raise ValueError(f"eps must be a finite number >= 0 (0: the paper's rule), got {value}")
+
+
+def check_warm_start(warm_start: Any) -> None:
+  if isinstance(warm_start, jax.core.Tracer):
+    return
+  arr = np.asarray(warm_start)
+  if arr.ndim != 0:
+    raise ValueError(f"warm_start must be a scalar (a bool), got shape {arr.shape}")
+  if not (arr.dtype == bool or np.issubdtype(arr.dtype, np.number)):
+    raise TypeError(f"warm_start must be a bool, got dtype {arr.dtype}")
