@@ -39,10 +39,13 @@ class UnsupportedPhysicsError(RuntimeError):
   """The installed MuJoCo, mujoco-mjx and Brax do not work together."""
 
 
-def installed_versions() -> dict[str, str | None]:
-  """The installed versions of the physics packages (None: not installed)."""
+PHYSICS_PACKAGES = ("mujoco", "mujoco-core", "mujoco-mjx", "brax")
+
+
+def installed_versions(names: tuple[str, ...] = PHYSICS_PACKAGES) -> dict[str, str | None]:
+  """The installed versions of `names` (default: the physics packages; None: not installed)."""
   versions = {}
-  for name in ("mujoco", "mujoco-core", "mujoco-mjx", "brax"):
+  for name in names:
     try:
       versions[name] = metadata.version(name)
     except metadata.PackageNotFoundError:

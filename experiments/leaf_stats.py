@@ -38,6 +38,7 @@ def leaf_table(out_dir: Path) -> str:
   carry, _ = study.load_checkpoint(out_dir, jax.eval_shape(trainer.init, seeds, specs))
   agent = jax.device_get(carry.agent)
   eps = np.asarray(specs.agent.target_eps)
+  warm = np.asarray(specs.agent.target_warm_start) != 0
   paths = [
     jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_flatten_with_path(agent.params)[0]
   ]
@@ -69,7 +70,8 @@ def leaf_table(out_dir: Path) -> str:
     agents = [i for i, (m, _) in enumerate(config.grid) if m == method]
     nu = preset.nu
     lines += [
-      f"## {method} (tau = {preset.tau:g}, nu = {nu:g}, eps = {float(eps[agents[0]]):g})",
+      f"## {method} (tau = {preset.tau:g}, nu = {nu:g}, eps = {float(eps[agents[0]]):g},"
+      f" warm start: {'on' if warm[agents[0]] else 'off'})",
       "",
       "| leaf | size | mean abs(theta - phi) | Delta^2 | sigma^2 | x | w | tau_i | mean abs(m)"
       " | sqrt(v / v_max) |",

@@ -26,7 +26,9 @@ import jax.numpy as jnp
 import numpy as np
 from flax import serialization
 
+import tsoft_jax
 from experiments import results
+from experiments.compat import installed_versions
 from experiments.config import (
   CHECKPOINT_FILE,
   CONFIG_FILE,
@@ -73,17 +75,8 @@ def package_versions() -> dict:
   (Installed metadata can be stale for an editable install: one of the 2026-12-14 studies
   recorded tsoft_jax 0.1.0 while the code was 0.2.0.)
   """
-  from importlib import metadata
-
-  import tsoft_jax
-
-  versions = {"tsoft_jax": tsoft_jax.__version__}
-  for name in ("jax", "jaxlib", "optax", "chex", "flax", "brax", "mujoco", "mujoco-mjx", "numpy"):
-    try:
-      versions[name] = metadata.version(name)
-    except metadata.PackageNotFoundError:
-      versions[name] = None
-  return versions
+  names = ("jax", "jaxlib", "optax", "chex", "flax", "brax", "mujoco", "mujoco-mjx", "numpy")
+  return {"tsoft_jax": tsoft_jax.__version__, **installed_versions(names)}
 
 
 def source_revision() -> dict:

@@ -256,7 +256,9 @@ def test_leaf_stats_reads_a_studys_checkpoint(tmp_path, capsys):
   assert cli.main(["run", *TINY, "--out", str(out)]) == 0
   assert leaf_stats.main([str(out)]) == 0
   text = (out / "leaf_stats.md").read_text()
-  assert "## t-soft (tau = 0.5, nu = 1, eps = 1e-08)" in text and "## none" not in text
+  # The default rule, the paper's: no epsilon in the ratio, the sigma^2 warm start.
+  assert "## t-soft (tau = 0.5, nu = 1, eps = 0, warm start: on)" in text
+  assert "## none" not in text
   assert (
     "parameter finite: True; target-leaf updates skipped for a non-finite online leaf (all"
     " agents): 0; non-finite values in the CSVs: 0." in text.replace("\n", " ")
