@@ -84,6 +84,28 @@ def test_nu_inf_matches_optax_over_many_steps(tau):
     np.testing.assert_allclose(rate, tau, rtol=1e-6)
 
 
+@pytest.mark.parametrize("tau", [0.02, 0.005, 0.003, 0.5])
+def test_nu_inf_rate_is_tau_itself_and_the_target_optax_to_an_ulp(tau):
+  # tau_i is tau itself at nu = inf (1 / (W + 1) is an ulp off it at tau = 0.02 and 0.003),
+  # and the blend is optax's expression: compiled in two programs, XLA may round one
+  # element of thousands differently (fused multiply-adds), never by more than an ulp.
+  n = 4000
+  online = jax.random.normal(jax.random.PRNGKey(0), (n,))
+  target_t = target_soft = online + 1e-3 * jax.random.normal(jax.random.PRNGKey(1), (n,))
+  state = tsoft_jax.init_tsoft_state({"w": target_t}, tau)
+  update = jax.jit(
+    lambda o, t, s: tsoft_jax.tsoft_incremental_update({"w": o}, {"w": t}, s, tau, INF)
+  )
+  soft = jax.jit(lambda o, t: optax.incremental_update(o, t, tau))
+  for step in range(30):
+    online = online + 1e-3 * jax.random.normal(jax.random.PRNGKey(10 + step), (n,))
+    new, state = update(online, target_t, state)
+    target_t, target_soft = new["w"], soft(online, target_soft)
+  np.testing.assert_array_max_ulp(target_t, target_soft, maxulp=1)
+  assert np.mean(target_t == target_soft) > 0.99
+  assert float(state.rate["w"]) == float(np.float32(tau))
+
+
 @pytest.mark.parametrize("nu", [0.1, 1.0, 10.0, INF])
 def test_tau_one_is_a_copy(nu):
   online = random_tree(jax.random.PRNGKey(0))

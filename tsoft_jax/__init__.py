@@ -17,7 +17,7 @@ from tsoft_jax._update import (
   tsoft_statistics,
 )
 
-__version__ = "0.4.0"
+__version__ = "0.4.1"
 
 __all__ = [
   "PRESETS",

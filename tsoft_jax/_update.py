@@ -124,6 +124,9 @@ def _rates(
   weight = (1.0 + inv_nu) / (1.0 + x * inv_nu)
   # W_i = 0 only when tau = 1: the hard update, whatever w_i (even w_i = 0).
   rate = jnp.where(weight_sum > 0, weight / (weight_sum + weight), 1.0)
+  # At nu = inf, tau itself: w / (W + w) = 1 / (W + 1) can be an ulp off it (tau = 0.02,
+  # say), and then the soft update would not be Polyak averaging at tau to the bit.
+  rate = jnp.where(inv_nu == 0, tau, rate)
   rate_sigma = tau * weight / (1.0 + inv_nu)
   rate_sigma = jnp.where(warm, jnp.maximum(rate_sigma, 1.0 / (count + 1.0)), rate_sigma)
   new_sigma2 = (1.0 - rate_sigma) * sigma2 + rate_sigma * delta2

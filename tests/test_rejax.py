@@ -1,0 +1,115 @@
+"""tsoft_jax.rejax: rejax's SAC and TD3 with t-soft targets.
+
+nu = inf is rejax's own agent to the bit; the t-soft statistics survive rejax's vmap over
+seeds and over nu; and tau_i follow from the start of learning at a replay agent's tau = 0.005.
+A vmapped lane is not compared with a single run: vmap reorders float work, and over a
+learning run that grows (rejax's own SAC: 0.045 between a vmapped lane's first critic bias and
+the single run's after 2,048 steps).
+"""
+
+import functools
+from pathlib import Path
+
+import chex
+import jax
+import numpy as np
+import pytest
+
+rejax = pytest.importorskip("rejax")
+
+import tsoft_jax  # noqa: E402
+from tsoft_jax.rejax import TSoftSAC, TSoftTD3  # noqa: E402
+
+# Short runs on gymnax's Pendulum: learning starts after 128 steps.
+SHORT = dict(env="Pendulum-v1", total_timesteps=512, eval_freq=256, fill_buffer=128, polyak=0.995)
+
+
+def _same_numbers(mine, theirs):
+  """Every field of rejax's train state holds the same numbers in `mine`."""
+  for name in theirs.__dataclass_fields__:
+    # Leaves only: the optimizers' functions (static parts of a TrainState) are other objects.
+    ours_, rejax_ = jax.tree.leaves(getattr(mine, name)), jax.tree.leaves(getattr(theirs, name))
+    assert len(ours_) == len(rejax_), name
+    for a, b in zip(ours_, rejax_, strict=True):
+      np.testing.assert_array_equal(a, b, err_msg=name)
+
+
+@pytest.mark.parametrize(
+  ("ours", "theirs"), [(TSoftSAC, rejax.SAC), (TSoftTD3, rejax.TD3)], ids=["sac", "td3"]
+)
+def test_nu_inf_is_rejax_number_for_number(ours, theirs):
+  key = jax.random.PRNGKey(3)
+  mine, my_eval = jax.jit(ours.create(nu=float("inf"), **SHORT).train)(key)
+  their, their_eval = jax.jit(theirs.create(**SHORT).train)(key)
+  _same_numbers(mine, their)
+  chex.assert_trees_all_equal(my_eval, their_eval)
+  # Learning happened, and the targets moved with it.
+  assert int(mine.global_step) == SHORT["total_timesteps"]
+  initial = ours.create(nu=float("inf"), **SHORT).init_state(key)
+  assert not np.array_equal(
+    jax.tree.leaves(mine.critic_target_params)[0], jax.tree.leaves(initial.critic_target_params)[0]
+  )
+  extra = set(mine.__dataclass_fields__) - set(their.__dataclass_fields__)
+  expected = {"critic_target_tsoft"} | ({"actor_target_tsoft"} if ours is TSoftTD3 else set())
+  assert extra == expected
+
+
+@functools.cache
+def _readme_run():
+  """The README's rejax block, run as written: soft and t-soft SAC, 3 seeds, one program."""
+  readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+  block = readme.split("<!-- README snippet: rejax -->\n```python\n", 1)[1].split("```", 1)[0]
+  scope: dict = {}
+  exec(compile(block, "README.md", "exec"), scope)
+  return scope
+
+
+def test_readme_snippet_runs():
+  scope = _readme_run()
+  returns, ts = scope["returns"], scope["ts"]
+  assert returns.shape == (2, 3, 3, 128)  # (nu, seed, evaluation, episode)
+  assert np.all(np.isfinite(returns))
+  rate = np.asarray(tsoft_jax.tsoft_statistics(ts.critic_target_tsoft)["rate_mean"])
+  np.testing.assert_array_equal(rate[0], np.float32(0.005))  # nu = inf: tau itself
+  assert np.all((rate[1] > 0.0025) & (rate[1] < 0.01))  # nu = 1: near tau, not frozen
+
+
+def test_tsoft_state_survives_vmap_over_seeds_and_nu():
+  ts = _readme_run()["ts"]
+  state = ts.critic_target_tsoft
+  assert isinstance(state, tsoft_jax.TSoftState)
+  for leaf in jax.tree.leaves(state):
+    assert leaf.shape == (2, 3)
+  rates = np.stack([np.asarray(r) for r in jax.tree.leaves(state.rate)])  # (leaves, nu, seed)
+  # nu = inf: every tau_i is tau; nu = 1: the tau_i differ between leaves and seeds.
+  np.testing.assert_array_equal(rates[:, 0], np.float32(0.005))
+  assert np.ptp(rates[:, 1]) > 0
+  assert np.all(np.isfinite(rates)) and np.all(rates > 0)
+  # The seeds are different runs.
+  first = np.asarray(jax.tree.leaves(ts.critic_target_params)[0])
+  assert not np.array_equal(first[0, 0], first[0, 1])
+
+
+def test_tau_i_follow_from_the_start_of_learning():
+  """Over the first 1,000 updates of learning, the mean tau_i stays within [tau/2, 2 tau]."""
+  tau, fill, updates = 0.005, 256, 1000
+  algo = TSoftSAC.create(
+    env="Pendulum-v1", polyak=1.0 - tau, nu=1.0, fill_buffer=fill, total_timesteps=fill + updates
+  )
+
+  def run(key):
+    def step(ts, _):
+      ts = algo.train_iteration(ts)
+      stats = tsoft_jax.tsoft_statistics(ts.critic_target_tsoft)
+      return ts, (ts.global_step > fill, stats["rate_mean"])
+
+    _, (learning, rate) = jax.lax.scan(step, algo.init_state(key), None, fill + updates)
+    return learning, rate
+
+  learning, rate = jax.jit(run)(jax.random.PRNGKey(0))
+  learning, rate = np.asarray(learning), np.asarray(rate)
+  assert learning.sum() == updates
+  mean_rate = float(rate[learning].mean())
+  assert 0.5 * tau <= mean_rate <= 2.0 * tau, mean_rate
+  # Not frozen at any point: the lowest mean tau_i of an update stays within a factor of 10.
+  assert float(rate[learning].min()) > 0.1 * tau
