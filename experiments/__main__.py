@@ -26,6 +26,7 @@ if __name__ == "__main__":
   apply_cpu_flags()
 
 import tsoft_jax
+from experiments.config import method_spec
 
 # The README's default study: sized to finish within 10 minutes on a 2-core CPU (5 min measured).
 # Every other default is the config dataclasses' own (read from them below, not repeated).
@@ -65,10 +66,10 @@ def _non_negative_float(text: str) -> float:
 def _methods(text: str) -> tuple[str, ...]:
   names = tuple(m.strip() for m in text.split(",") if m.strip())
   for name in names:
-    if name not in tsoft_jax.PRESETS:
-      raise argparse.ArgumentTypeError(
-        f"unknown method {name!r}; valid: {', '.join(tsoft_jax.PRESETS)}"
-      )
+    try:
+      method_spec(name)
+    except ValueError as error:
+      raise argparse.ArgumentTypeError(str(error)) from None
   if not names:
     raise argparse.ArgumentTypeError("give at least one method")
   return names
@@ -123,7 +124,9 @@ def build_parser() -> argparse.ArgumentParser:
   run = sub.add_parser("run", help="run (or resume) one study: methods x seeds on one task")
   run.add_argument("--task", choices=TASKS, default="swingup")
   run.add_argument("--methods", type=_methods, default=StudyConfig().methods,
-                   help="comma-separated: " + ",".join(tsoft_jax.PRESETS))  # fmt: skip
+                   help="comma-separated: " + ",".join(tsoft_jax.PRESETS)
+                   + "; each may take overrides, e.g. soft[tau=0.1;object=value] (n, tau, nu, "
+                   "object = all|value|policy)")  # fmt: skip
   run.add_argument("--episodes", type=_positive_int, default=DEFAULT_EPISODES,
                    help=f"learning episodes per agent (default {DEFAULT_EPISODES}; the paper:"
                    " 150 / 2000 / 1500 / 1500)")  # fmt: skip

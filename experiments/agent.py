@@ -18,7 +18,7 @@ from flax import struct
 
 import tsoft_jax
 from experiments import distributions, traces
-from experiments.config import AgentConfig, NetworkConfig, OptimizerConfig
+from experiments.config import AgentConfig, NetworkConfig, OptimizerConfig, TargetNetworks
 from experiments.networks import PolicyNetwork, ValueNetwork
 from experiments.optim import tlaprop
 
@@ -264,11 +264,12 @@ def learn(
   gradients: Gradients,
   episode_end: jax.Array,
   learning: jax.Array | None = None,
+  targets: TargetNetworks | None = None,
 ) -> tuple[AgentState, StepInfo]:
   """Steps 5 and 7-10 of an online update: traces, TLaProp, both target updates.
 
   Args:
-    optimizer, agent, method, state, learning: as `agent_step`.
+    optimizer, agent, method, state, learning, targets: as `agent_step`.
     gradients: `online_gradients` of this step.
     episode_end: 1.0 if the episode ended with this step (the traces are reset).
   """
@@ -317,6 +318,16 @@ def learn(
   # theta - phi' = (1 - tau_i)(theta - phi), with the tau_i applied (0 on a step that does
   # not update). (Reading phi' again would be another pass, and makes XLA copy phi.)
   after = jax.tree.map(lambda mad, rate: mad * (1.0 - rate), measured.mean_abs_diff, measured.rate)
+  if targets is not None:
+    # A network without a target network: its target is its online parameters (as "none").
+    has = {net: getattr(targets, net) > 0 for net in target}
+    target = {
+      net: jax.tree.map(lambda t, p, h=has[net]: jnp.where(h, t, p), target[net], params[net])
+      for net in target
+    }
+    after = {
+      net: jax.tree.map(lambda a, h=has[net]: jnp.where(h, a, 0.0), after[net]) for net in after
+    }
   if learning is not None:
     target = jax.tree.map(lambda new, old: jnp.where(learning, new, old), target, state.target)
     tsoft = jax.tree.map(lambda new, old: jnp.where(learning, new, old), tsoft, state.tsoft)
@@ -351,6 +362,7 @@ def agent_step(
   transition: Transition,
   baseline: Baseline,
   learning: jax.Array | None = None,
+  targets: TargetNetworks | None = None,
 ) -> tuple[AgentState, StepInfo]:
   """One online update on one transition (docs/algorithm.md, steps 1-10).
 
@@ -369,13 +381,22 @@ def agent_step(
     learning: optional boolean scalar; where false, the networks and their targets are
       left unchanged (an agent that finished its budget). The select sits right after
       each update, where XLA can fuse it into the update's own kernel.
+    targets: optional, which networks have a target network (`TargetNetworks`, traced);
+      one without uses its online parameters as its target. None: both have one.
 
   Returns:
     The agent after the step (traces reset if the episode ended) and diagnostics.
   """
   gradients = online_gradients(networks, agent, state, transition, baseline)
   return learn(
-    optimizer, agent, method, state, gradients, transition.episode_end, learning=learning
+    optimizer,
+    agent,
+    method,
+    state,
+    gradients,
+    transition.episode_end,
+    learning=learning,
+    targets=targets,
   )
 
 

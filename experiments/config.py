@@ -15,8 +15,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from typing import NamedTuple
 
+import chex
 import jax
 import jax.numpy as jnp
 from flax import struct
@@ -215,17 +217,93 @@ def validate_agent_config(config: AgentConfig) -> None:
     raise ValueError(f"target_eps must be >= 0, got {eps}")
 
 
+# Which networks have a target network (the appendix's "object of the target network"):
+# (value, policy); a network without one uses its online parameters as its target.
+TARGET_OBJECTS: dict[str, tuple[float, float]] = {
+  "all": (1.0, 1.0),
+  "value": (1.0, 0.0),
+  "policy": (0.0, 1.0),
+}
+
+
+class TargetNetworks(NamedTuple):
+  """Per network, 1.0 if it has a target network and 0.0 if its target is its online
+  network (updated after every step, as the method "none"). Traced per agent."""
+
+  value: chex.Numeric = 1.0
+  policy: chex.Numeric = 1.0
+
+
+class MethodSpec(NamedTuple):
+  """A target-update method: (n, tau, nu) and the networks it gives a target."""
+
+  update: tsoft_jax.TargetUpdateConfig
+  targets: TargetNetworks
+
+
+_METHOD_NAME = re.compile(r"(?P<base>[a-z-]+)(?:\[(?P<overrides>[^\]]*)\])?")
+_OVERRIDE_KEYS = ("n", "tau", "nu", "object")
+
+
+def method_spec(name: str) -> MethodSpec:
+  """A method by name: a preset of the paper's Table 3, optionally with overrides.
+
+  `soft` is the preset; `soft[tau=0.1]`, `hard[n=5]`, `t-soft[nu=10]`, `soft[object=value]`
+  or `soft[tau=0.2;object=policy]` change its interval n, its tau, its nu or the networks
+  with a target network (all, value, policy; the presets give both networks one). The
+  appendix's selection study runs such methods (`experiments.selection`).
+
+  Raises:
+    ValueError: for an unknown preset or key, or a value out of range (the message says
+      which and lists the valid ones).
+  """
+  match = _METHOD_NAME.fullmatch(name.strip())
+  if match is None:
+    raise ValueError(f"bad method {name!r}: write a preset name, e.g. soft or soft[tau=0.1]")
+  update = tsoft_jax.preset(match["base"])  # ValueError listing the presets
+  targets = TargetNetworks()
+  overrides = match["overrides"]
+  for item in filter(None, (overrides or "").split(";")):
+    key, _, value = item.partition("=")
+    key, value = key.strip(), value.strip()
+    if key not in _OVERRIDE_KEYS:
+      valid = ", ".join(_OVERRIDE_KEYS)
+      raise ValueError(f"unknown key {key!r} in method {name!r}; valid: {valid}")
+    try:
+      if key == "n":
+        if int(value) != float(value) or int(value) < 1:
+          raise ValueError
+        update = update._replace(period=int(value))
+      elif key == "tau":
+        if not 0.0 < float(value) <= 1.0:
+          raise ValueError
+        update = update._replace(tau=float(value))
+      elif key == "nu":
+        if not float(value) > 0.0:
+          raise ValueError
+        update = update._replace(nu=float(value))
+      else:
+        targets = TargetNetworks(*TARGET_OBJECTS[value])
+    except (ValueError, KeyError):
+      valid = {"n": "an integer >= 1", "tau": "in (0, 1]", "nu": "> 0 (inf: soft)"}
+      want = valid.get(key, "one of " + ", ".join(TARGET_OBJECTS))
+      raise ValueError(f"bad {key}={value!r} in method {name!r}: {want}") from None
+  return MethodSpec(update, targets)
+
+
 class AgentSpec(NamedTuple):
   """Everything that differs between the agents of one compiled program, per agent.
 
   A pytree whose leaves get a leading agent axis (`StudyConfig.agent_inputs`): the target
-  update (n, tau, nu) and the float hyper-parameters of the agent and the optimizer. The
-  static fields (`AgentConfig.policy_regularizer`) are shared by all agents.
+  update (n, tau, nu), the networks it applies to, and the float hyper-parameters of the
+  agent and the optimizer. The static fields (`AgentConfig.policy_regularizer`) are shared
+  by all agents.
   """
 
   method: tsoft_jax.TargetUpdateConfig
   agent: AgentConfig
   optimizer: OptimizerConfig
+  targets: TargetNetworks = TargetNetworks()
 
 
 # Episode-log columns kept per agent and episode (episode means of per-step values, except
@@ -259,7 +337,8 @@ class StudyConfig:
 
   Attributes:
     task: the environment and its episode budget.
-    methods: names from `tsoft_jax.PRESETS` (none, hard, soft, t-soft).
+    methods: names from `tsoft_jax.PRESETS` (none, hard, soft, t-soft), each optionally
+      with overrides (`method_spec`: `soft[tau=0.1]`, `soft[object=value]`, ...).
     seeds: trials per method; trial k is seeded with k.
     network, agent, optimizer: the parts' settings (the paper's by default).
     chunk_steps: env steps per compiled chunk (the host checkpoints between chunks).
@@ -277,7 +356,7 @@ class StudyConfig:
 
   def __post_init__(self):
     for name in self.methods:
-      tsoft_jax.preset(name)  # raises ValueError listing the valid names
+      method_spec(name)  # raises ValueError listing the valid names
     if not self.methods:
       raise ValueError("at least one method is needed")
     if len(set(self.methods)) != len(self.methods):
@@ -305,9 +384,16 @@ class StudyConfig:
     grid = self.grid
     seeds = jnp.array([s for _, s in grid], jnp.int32)
     per_agent = lambda x: jnp.full((len(grid),), x, jnp.float32)
+    methods = [method_spec(m) for m, _ in grid]
     spec = AgentSpec(
-      method=tsoft_jax.stack_configs([m for m, _ in grid]),
+      method=tsoft_jax.stack_configs([m.update for m in methods]),
       agent=jax.tree.map(per_agent, self.agent),
       optimizer=jax.tree.map(per_agent, self.optimizer),
+      targets=TargetNetworks(
+        *(
+          jnp.array([getattr(m.targets, net) for m in methods], jnp.float32)
+          for net in TargetNetworks._fields
+        )
+      ),
     )
     return seeds, spec

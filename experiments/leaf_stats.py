@@ -22,9 +22,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
-import tsoft_jax
 from experiments import results, study
-from experiments.config import CHECKPOINT_FILE, CONFIG_FILE
+from experiments.config import CHECKPOINT_FILE, CONFIG_FILE, method_spec
 from experiments.train import make_train
 
 
@@ -64,7 +63,7 @@ def leaf_table(out_dir: Path) -> str:
     "",
   ]
   for method in dict.fromkeys(m for m, _ in config.grid):
-    preset = tsoft_jax.preset(method)
+    preset = method_spec(method).update
     if preset.tau >= 1:
       continue
     agents = [i for i, (m, _) in enumerate(config.grid) if m == method]

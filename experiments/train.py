@@ -112,6 +112,7 @@ def _update_one(networks, spec: AgentSpec, agent, transition, baseline, learning
     transition,
     baseline,
     learning=learning,
+    targets=spec.targets,
   )
 
 

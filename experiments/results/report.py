@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.config import EPISODES_FILE, SUMMARY_FILE
+from experiments.config import EPISODES_FILE, SUMMARY_FILE, method_spec
 from experiments.results.files import per_seed_curves, read_csv, read_provenance, study_dirs
 from experiments.results.stats import mean_ci, scores_by_method, welch_p_value
 
@@ -119,7 +119,6 @@ def _learning_steps(rows: list[dict]) -> str:
 
 def _rate_table(rows: list[dict]) -> list[str]:
   """tau_i of the methods whose targets blend (tau < 1): the evidence of the paper's Fig. 6."""
-  import tsoft_jax
 
   lines = [
     "tau_i over the leaves of each target: the episode means of their mean / max / min,",
@@ -135,7 +134,7 @@ def _rate_table(rows: list[dict]) -> list[str]:
   for r in rows:
     by_method[r["method"]].append(r)
   for method, method_rows in by_method.items():
-    tau = tsoft_jax.preset(method).tau
+    tau = method_spec(method).update.tau
     if tau >= 1:
       continue
     for network in ("value", "policy"):

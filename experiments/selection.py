@@ -1,0 +1,217 @@
+"""The appendix's selection study on CartPole: one factor of the target update at a time.
+
+The paper (§4.3 and its appendix) chose its comparison methods (Table 3) on
+CartPoleContinuousBulletEnv-v0 by varying the object of the target network (value, policy,
+all), the interval n in {1, 3, 5}, tau in {0.1, ..., 1.0} and nu in {0.1, 1, 10, inf}. Here each
+factor varies around a base, the others at the paper's choices:
+
+  object  soft (n = 1, tau = 0.5, nu = inf) with a target on the value net, the policy, or both
+  n       hard (tau = 1, nu = inf) with n = 1 (that is "none"), 3 (the paper's hard), 5
+  tau     soft (n = 1, nu = inf, both networks) at tau = 0.1, ..., 1.0 (tau = 1 is "none")
+  nu      tau = 0.5, n = 1, both networks, nu = 0.1, 1 (the paper's t-soft), 10, inf (soft)
+
+The paper's figure crosses object, n and nu with every tau (80 conditions); one factor at a
+time is 17 conditions, 170 agents at 10 seeds, which one compiled program runs (the conditions
+are traced per-agent values: `experiments.config.method_spec`).
+
+  python -m experiments.selection run --out DIR [--episodes 150] [--max-steps N]
+  python -m experiments.selection report DIR       # DIR/selection.md and selection.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+# Before any import of jax, as `python -m experiments` does: one XLA CPU device per core.
+from experiments.xla_flags import apply_cpu_flags
+
+if __name__ == "__main__":
+  apply_cpu_flags()
+
+import numpy as np
+
+from experiments.results.stats import mean_ci, scores_by_method, welch_p_value
+
+# factor -> [(level, method name)]; the paper's choice of each factor is marked in PAPER_CHOICE.
+FACTORS: dict[str, list[tuple[str, str]]] = {
+  "object": [("value", "soft[object=value]"), ("policy", "soft[object=policy]"), ("all", "soft")],
+  "n": [("1", "none"), ("3", "hard"), ("5", "hard[n=5]")],
+  "tau": [
+    (f"{t / 10:g}", "soft" if t == 5 else "none" if t == 10 else f"soft[tau={t / 10:g}]")
+    for t in range(1, 11)
+  ],
+  "nu": [("0.1", "t-soft[nu=0.1]"), ("1", "t-soft"), ("10", "t-soft[nu=10]"), ("inf", "soft")],
+}
+# Table 3 and §4.3: both networks, n = 3 for hard, tau = 0.5, nu = 1.
+PAPER_CHOICE = {"object": "all", "n": "3", "tau": "0.5", "nu": "1"}
+SELECTION_FILE = "selection.md"
+SELECTION_FIGURE = "selection.png"
+
+
+def selection_methods() -> tuple[str, ...]:
+  """Every condition once, in the order of FACTORS (17 methods)."""
+  names: list[str] = []
+  for levels in FACTORS.values():
+    names += [name for _, name in levels if name not in names]
+  return tuple(names)
+
+
+def holm(p_values: list[float]) -> list[float]:
+  """Holm's step-down adjustment of p-values (NaN stays NaN and is not counted)."""
+  finite = [(p, i) for i, p in enumerate(p_values) if not math.isnan(p)]
+  adjusted = [math.nan] * len(p_values)
+  running, m = 0.0, len(finite)
+  for rank, (p, i) in enumerate(sorted(finite)):
+    running = max(running, min(1.0, (m - rank) * p))
+    adjusted[i] = running
+  return adjusted
+
+
+def factor_table(normalised: dict[str, np.ndarray]) -> list[dict]:
+  """Per factor and level: mean normalised score, its 95% CI, and the test of the paper's
+  choice against each other level (Welch; Holm over all of them)."""
+  rows = []
+  for factor, levels in FACTORS.items():
+    choice = dict(levels)[PAPER_CHOICE[factor]]
+    for level, name in levels:
+      mean, half = mean_ci(normalised[name])
+      p = math.nan if name == choice else welch_p_value(normalised[choice], normalised[name])
+      rows.append(
+        dict(
+          factor=factor,
+          level=level,
+          method=name,
+          mean=mean,
+          ci=half,
+          p=p,
+          paper=level == PAPER_CHOICE[factor],
+        )
+      )
+  for row, adjusted in zip(rows, holm([r["p"] for r in rows]), strict=True):
+    row["p_holm"] = adjusted
+  return rows
+
+
+def verdicts(rows: list[dict]) -> dict[str, str]:
+  """Per factor: whether the paper's choice is best, tied with the best, or beaten."""
+  out = {}
+  for factor in FACTORS:
+    levels = [r for r in rows if r["factor"] == factor]
+    best = max(levels, key=lambda r: r["mean"])
+    chosen = next(r for r in levels if r["paper"])
+    if best is chosen:
+      out[factor] = f"the paper's choice ({chosen['level']}) is best"
+    elif not best["p_holm"] < 0.05:
+      out[factor] = (
+        f"tied: {best['level']} scores highest ({best['mean']:.2f} vs {chosen['mean']:.2f}), "
+        f"Holm-adjusted p = {best['p_holm']:.2g}"
+      )
+    else:
+      out[factor] = (
+        f"beaten: {best['level']} ({best['mean']:.2f}) over {chosen['level']} "
+        f"({chosen['mean']:.2f}), Holm-adjusted p = {best['p_holm']:.2g}"
+      )
+  return out
+
+
+def write_report(out_dir: Path) -> Path:
+  """selection.md (the table and the verdicts) and selection.png (one panel per factor)."""
+  out_dir = Path(out_dir)
+  task, _, normalised = scores_by_method(out_dir)
+  missing = [m for m in selection_methods() if m not in normalised]
+  if missing:
+    raise ValueError(f"{out_dir} lacks the selection study's methods {missing}")
+  rows = factor_table(normalised)
+  lines = [
+    f"# Selection study ({task}): one factor of the target update at a time",
+    "",
+    "Normalised test scores (by the min and max over all agents of the study), mean and 95% CI",
+    "over the seeds; p: Welch's test of the paper's choice (*) against each level; Holm: the",
+    "same, Holm-adjusted over all of the table's tests.",
+    "",
+    "| factor | level | method | normalised score | p | Holm |",
+    "|---|---|---|---:|---:|---:|",
+  ]
+  for r in rows:
+    mark = " *" if r["paper"] else ""
+    p = "" if math.isnan(r["p"]) else f"{r['p']:.2g}"
+    ph = "" if math.isnan(r["p_holm"]) else f"{r['p_holm']:.2g}"
+    lines.append(
+      f"| {r['factor']} | {r['level']}{mark} | `{r['method']}` | {r['mean']:.2f} ± {r['ci']:.2f}"
+      f" | {p} | {ph} |"
+    )
+  lines += ["", "## Verdicts", ""]
+  lines += [f"- **{factor}**: {text}" for factor, text in verdicts(rows).items()]
+  path = out_dir / SELECTION_FILE
+  path.write_text("\n".join(lines) + "\n")
+  _figure(rows, out_dir / SELECTION_FIGURE, task)
+  return path
+
+
+def _figure(rows: list[dict], path: Path, task: str) -> None:
+  import matplotlib
+
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt
+
+  fig, axes = plt.subplots(1, len(FACTORS), figsize=(3.2 * len(FACTORS), 3.0), sharey=True)
+  for ax, factor in zip(axes, FACTORS, strict=True):
+    levels = [r for r in rows if r["factor"] == factor]
+    x = np.arange(len(levels))
+    colors = ["tab:red" if r["paper"] else "tab:blue" for r in levels]
+    ax.bar(x, [r["mean"] for r in levels], yerr=[r["ci"] for r in levels], color=colors, capsize=2)
+    ax.set_xticks(x, [r["level"] for r in levels])
+    ax.set_title(factor)
+  axes[0].set_ylabel("normalised test score")
+  fig.suptitle(f"{task}: one factor at a time (red: the paper's choice)", fontsize=10)
+  fig.tight_layout()
+  fig.savefig(path, dpi=120)
+  plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+  parser = argparse.ArgumentParser(
+    prog="python -m experiments.selection",
+    description=__doc__,
+    formatter_class=argparse.RawDescriptionHelpFormatter,
+  )
+  sub = parser.add_subparsers(dest="command", required=True)
+  run = sub.add_parser("run", help="run the study (cartpole, 17 conditions x seeds)")
+  run.add_argument("--out", type=Path, required=True)
+  run.add_argument("--episodes", default=None)
+  run.add_argument("--max-steps", default=None)
+  run.add_argument("--seeds", default="10")
+  report = sub.add_parser("report", help="selection.md and selection.png of a finished study")
+  report.add_argument("dir", type=Path)
+  args = parser.parse_args(argv)
+  if args.command == "report":
+    print(write_report(args.dir))
+    return 0
+  from experiments.__main__ import main as experiments_main
+
+  cli = [
+    "run",
+    "--task",
+    "cartpole",
+    "--methods",
+    ",".join(selection_methods()),
+    "--seeds",
+    args.seeds,
+    "--out",
+    str(args.out),
+  ]
+  if args.episodes is not None:
+    cli += ["--episodes", args.episodes]
+  if args.max_steps is not None:
+    cli += ["--max-steps", args.max_steps]
+  status = experiments_main(cli)
+  if status == 0:
+    print(write_report(args.out))
+  return status
+
+
+if __name__ == "__main__":
+  sys.exit(main())
