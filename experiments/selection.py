@@ -33,7 +33,7 @@ if __name__ == "__main__":
 
 import numpy as np
 
-from experiments.results.stats import mean_ci, scores_by_method, welch_p_value
+from experiments.results.stats import holm, mean_ci, scores_by_method, welch_p_value
 
 # factor -> [(level, method name)]; the paper's choice of each factor is marked in PAPER_CHOICE.
 FACTORS: dict[str, list[tuple[str, str]]] = {
@@ -57,17 +57,6 @@ def selection_methods() -> tuple[str, ...]:
   for levels in FACTORS.values():
     names += [name for _, name in levels if name not in names]
   return tuple(names)
-
-
-def holm(p_values: list[float]) -> list[float]:
-  """Holm's step-down adjustment of p-values (NaN stays NaN and is not counted)."""
-  finite = [(p, i) for i, p in enumerate(p_values) if not math.isnan(p)]
-  adjusted = [math.nan] * len(p_values)
-  running, m = 0.0, len(finite)
-  for rank, (p, i) in enumerate(sorted(finite)):
-    running = max(running, min(1.0, (m - rank) * p))
-    adjusted[i] = running
-  return adjusted
 
 
 def factor_table(normalised: dict[str, np.ndarray]) -> list[dict]:

@@ -34,6 +34,17 @@ def welch_p_value(a, b) -> float:
   return float(stats.ttest_ind(a, b, equal_var=False).pvalue)
 
 
+def holm(p_values: list[float]) -> list[float]:
+  """Holm's step-down adjustment of p-values for multiple comparisons (NaN stays NaN and is
+  not counted among the tests)."""
+  finite = sorted((p, i) for i, p in enumerate(p_values) if not math.isnan(p))
+  adjusted, running = [math.nan] * len(p_values), 0.0
+  for rank, (p, i) in enumerate(finite):
+    running = max(running, min(1.0, (len(finite) - rank) * p))
+    adjusted[i] = running
+  return adjusted
+
+
 def scores_by_method(out_dir: Path) -> tuple[str, dict[str, np.ndarray], dict[str, np.ndarray]]:
   """Test scores per method, raw and normalised per task by the min and max over agents."""
   rows = read_csv(Path(out_dir) / SCORES_FILE)

@@ -1,0 +1,72 @@
+"""The off-policy study: the outlier model, one tiny run of the whole program, its report."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+pytest.importorskip("rejax")
+
+from experiments import offpolicy
+from experiments.results import offpolicy as report
+
+
+def _rollout(env, params, steps=50):
+  key = jax.random.PRNGKey(0)
+  obs, state = env.reset(key, params)
+  rewards, observations = [], []
+  for t in range(steps):
+    key_t = jax.random.fold_in(key, t)
+    obs, state, reward, _, _ = env.step(key_t, state, jnp.array([0.5]), params)
+    rewards.append(float(reward))
+    observations.append(np.asarray(obs))
+  return np.asarray(rewards), np.asarray(observations)
+
+
+def test_corruption_zero_is_the_clean_task_and_one_scales_every_reward():
+  import gymnax
+
+  clean, clean_params = gymnax.make("Pendulum-v1")
+  wrapped = offpolicy.CorruptedRewards(clean)
+  rewards, obs = _rollout(clean, clean_params)
+  same_r, same_obs = _rollout(wrapped, offpolicy.CorruptedParams(clean_params, prob=0.0))
+  all_r, all_obs = _rollout(wrapped, offpolicy.CorruptedParams(clean_params, prob=1.0, scale=100))
+  np.testing.assert_array_equal(same_r, rewards)
+  np.testing.assert_array_equal(same_obs, obs)
+  np.testing.assert_array_equal(all_obs, obs)  # the task itself is untouched
+  np.testing.assert_allclose(all_r, 100 * rewards, rtol=1e-6)
+
+
+def test_corruption_rate_is_the_probability():
+  import gymnax
+
+  clean, clean_params = gymnax.make("Pendulum-v1")
+  wrapped = offpolicy.CorruptedRewards(clean)
+  params = offpolicy.CorruptedParams(clean_params, prob=0.01, scale=100.0)
+  _, state = wrapped.reset(jax.random.PRNGKey(0), params)
+
+  def hit(key):
+    _, _, r, _, _ = wrapped.step(key, state, jnp.array([0.5]), params)
+    _, _, r0, _, _ = clean.step(key, state, jnp.array([0.5]), clean_params)
+    return jnp.abs(r - r0) > 1e-3 * jnp.abs(r0)
+
+  hits = jax.jit(jax.vmap(hit))(jax.random.split(jax.random.PRNGKey(1), 20000))
+  assert 0.008 < float(hits.mean()) < 0.012
+
+
+def test_a_tiny_study_runs_and_reports(tmp_path):
+  out = tmp_path / "sac_pendulum"
+  path = offpolicy.run(
+    "sac", "pendulum", out, steps=512, eval_every=256, seeds=2, prob=0.01, scale=100.0
+  )
+  rows = report.read_csv(path)
+  # soft / t-soft x clean / corrupted x 2 seeds, 3 evaluations each (before, 256, 512).
+  assert len(rows) == 2 * 2 * 2 * 3
+  assert {r["method"] for r in rows} == {"soft", "t-soft"}
+  assert {float(r["corruption"]) for r in rows} == {0.0, 0.01}
+  soft_rates = {float(r["rate_mean"]) for r in rows if r["method"] == "soft"}
+  assert soft_rates == {0.005}  # nu = inf: tau itself (written with 6 digits)
+  summary = report.write_report(tmp_path).read_text()
+  assert "| sac | pendulum | clean |" in summary
+  assert "| sac | pendulum | corrupted (0.01) |" in summary
+  assert (tmp_path / "offpolicy_sac_pendulum.png").exists()
