@@ -45,6 +45,8 @@ class TaskSpec:
       fastest at 40 envs whose rollouts stay bounded with no spurious terminations (for the
       PyBullet rebuilds: of the backends that reproduce PyBullet's numbers).
     in_paper: one of the paper's four tasks (`reproduce` runs these).
+    success_score: the test score at or above which an agent counts as a success in the
+      reports' success counts (our threshold, stated with its reason in `TASK_TABLE`).
   """
 
   name: str
@@ -52,15 +54,24 @@ class TaskSpec:
   episodes: int
   backend: str
   in_paper: bool = True
+  success_score: float | None = None
 
 
 TASK_TABLE: dict[str, TaskSpec] = {
   spec.name: spec
   for spec in (
-    TaskSpec("swingup", env="SwingUp", episodes=150, backend="mjx"),
-    TaskSpec("double_pendulum", env="DoublePendulum", episodes=2000, backend="mjx"),
-    TaskSpec("halfcheetah", env="halfcheetah", episodes=1500, backend="spring"),
-    TaskSpec("ant", env="ant", episodes=1500, backend="spring"),
+    # Success thresholds: swingup 500, the pole swung up and held for most of the episode
+    # (held: ~+890 per 1000 steps, hanging: ~-1000); double_pendulum 1000, balanced for about
+    # a tenth of an episode (~9.3 per step alive); halfcheetah 500, a mean forward speed of
+    # 0.5 m/s; ant 1000, more than standing (the alive bonus alone gives ~950).
+    TaskSpec("swingup", env="SwingUp", episodes=150, backend="mjx", success_score=500.0),
+    TaskSpec(
+      "double_pendulum", env="DoublePendulum", episodes=2000, backend="mjx", success_score=1000.0
+    ),
+    TaskSpec(
+      "halfcheetah", env="halfcheetah", episodes=1500, backend="spring", success_score=500.0
+    ),
+    TaskSpec("ant", env="ant", episodes=1500, backend="spring", success_score=1000.0),
     # The appendix's cart-pole; its budget is not stated in the paper: 150 (the Swingup
     # budget) is our choice.
     TaskSpec("cartpole", env="inverted_pendulum", episodes=150, backend="mjx", in_paper=False),

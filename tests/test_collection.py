@@ -62,7 +62,13 @@ def test_combined_summary_gives_each_study_its_scores_and_welch_p_values(tmp_pat
   _, half = results.mean_ci([1.0, 2.0])
   _, n_half = results.mean_ci([0.0, 1.0])
   ablation = text[text.index("## swingup_ablation") :]
-  assert f"| none | 2 | 1.50 | ±{half:.2f} | 0.500 | ±{n_half:.3f} | 1 | 1 |" in ablation
+  # Successes: no score reaches swingup's threshold (500); p = 1 stays 1 after Holm.
+  assert f"| none | 2 | 1.50 | ±{half:.2f} | 0.500 | ±{n_half:.3f} | 1 | 0 | 1 | 1 |" in ablation
+  # Holm over the folder's comparisons with t-soft: 2 (ant) + 2 (swingup) + 1 (ablation);
+  # the smallest p (none's, twice) is multiplied by 5.
+  assert "over all 5 comparisons" in text
+  p_none = stats.ttest_ind(SCORES["none"], SCORES["t-soft"], equal_var=False).pvalue
+  assert f"| {p_none:.3g} | {5 * p_none:.3g} |" in text
   # Provenance: what each study's config.json recorded, or that it recorded none.
   assert "Code: commit abc123 (no uncommitted changes), tsoft_jax 0.3.0." in ant_text(text)
   assert "Code: not recorded (no config.json)." in ablation

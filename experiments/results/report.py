@@ -7,9 +7,9 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.config import EPISODES_FILE, SUMMARY_FILE, method_spec
+from experiments.config import EPISODES_FILE, SUMMARY_FILE, TASK_TABLE, method_spec
 from experiments.results.files import per_seed_curves, read_csv, read_provenance, study_dirs
-from experiments.results.stats import mean_ci, scores_by_method, welch_p_value
+from experiments.results.stats import holm, mean_ci, scores_by_method, welch_p_value
 
 
 def provenance_line(out_dir: Path) -> str:
@@ -77,9 +77,24 @@ def write_collection_report(root: Path, reference: str = "t-soft") -> Path:
     f"score over its agents; p: Welch's t-test of the raw scores against {reference}'s.",
     "",
   ]
-  for path in study_dirs(root):
-    _, raw, normalised = scores_by_method(path)
+  studies = [(path, *scores_by_method(path)) for path in study_dirs(root)]
+  # Holm's correction over every comparison against the reference in the collection.
+  tests = [
+    (path.name, method, welch_p_value(raw[method], raw[reference]))
+    for path, _, raw, _ in studies
+    if reference in raw
+    for method in raw
+    if method != reference
+  ]
+  adjusted = {(s, m): a for (s, m, _), a in zip(tests, holm([p for *_, p in tests]), strict=True)}
+  lines[-1:-1] = [
+    f"Holm: the p-values adjusted by Holm's method over all {len(tests)} comparisons with",
+    f"{reference} in this folder. Successes: agents whose score reaches the task's threshold",
+    "(`experiments.config.TASK_TABLE`, with its reason).",
+  ]
+  for path, task, raw, normalised in studies:
     rows = read_csv(path / EPISODES_FILE)
+    threshold = TASK_TABLE[task].success_score if task in TASK_TABLE else None
     lines += [
       f"## {path.name}",
       "",
@@ -88,18 +103,24 @@ def write_collection_report(root: Path, reference: str = "t-soft") -> Path:
       f"Learning per agent: {_learning_steps(rows)}.",
       "",
       f"| method | seeds | mean score | 95% CI | normalised | 95% CI | below 0.5 |"
-      f" p vs {reference} |",
-      "|---|---:|---:|---:|---:|---:|---:|---:|",
+      f" successes (≥ {threshold:g}) | p vs {reference} | Holm |"
+      if threshold is not None
+      else f"| method | seeds | mean score | 95% CI | normalised | 95% CI | below 0.5 |"
+      f" successes | p vs {reference} | Holm |",
+      "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for method in raw:
       mean, half = mean_ci(raw[method])
       n_mean, n_half = mean_ci(normalised[method])
       below = int(np.sum(normalised[method] < 0.5))
+      wins = "" if threshold is None else f"{int(np.sum(raw[method] >= threshold))}"
       p = welch_p_value(raw[method], raw[reference]) if reference in raw else float("nan")
       p_text = "" if method == reference or not np.isfinite(p) else f"{p:.3g}"
+      holm_p = adjusted.get((path.name, method), float("nan"))
+      holm_text = "" if not np.isfinite(holm_p) else f"{holm_p:.3g}"
       lines.append(
         f"| {method} | {len(raw[method])} | {mean:.2f} | ±{half:.2f} | {n_mean:.3f}"
-        f" | ±{n_half:.3f} | {below} | {p_text} |"
+        f" | ±{n_half:.3f} | {below} | {wins} | {p_text} | {holm_text} |"
       )
     lines += ["", *_rate_table(rows), "", *_divergence_table(rows, reference), ""]
   path = root / SUMMARY_FILE
