@@ -131,3 +131,23 @@ def test_report_refuses_a_study_without_the_conditions(tmp_path):
     f.write("task,method,seed,test_median,test_returns\ncartpole,soft,0,1.0,1.0\n")
   with pytest.raises(ValueError, match="lacks the selection study's methods"):
     selection.write_report(tmp_path)
+
+
+def test_the_run_command_is_one_cartpole_study_of_the_17_conditions(tmp_path, monkeypatch):
+  import experiments.__main__ as cli
+
+  seen = {}
+  monkeypatch.setattr(cli, "main", lambda argv: seen.setdefault("argv", argv) and 1)
+  assert selection.main(["run", "--out", str(tmp_path), "--max-steps", "5000"]) == 1
+  argv = seen["argv"]
+  assert argv[:3] == ["run", "--task", "cartpole"]
+  assert argv[argv.index("--methods") + 1].split(",") == list(selection.selection_methods())
+  assert argv[argv.index("--max-steps") + 1] == "5000"
+  assert argv[argv.index("--seeds") + 1] == "10"
+  # The study CLI takes the variants, and names a bad one in one line.
+  from experiments.__main__ import build_parser
+
+  args = build_parser().parse_args(["run", "--methods", "soft[tau=0.2],hard[n=5]"])
+  assert args.methods == ("soft[tau=0.2]", "hard[n=5]")
+  with pytest.raises(SystemExit):
+    build_parser().parse_args(["run", "--methods", "soft[tau=2]"])
