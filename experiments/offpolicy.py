@@ -182,10 +182,7 @@ def run(
   probs = jnp.array([g[1] for g in grid], jnp.float32)
   keys = jax.vmap(jax.random.PRNGKey)(jnp.array([g[2] for g in grid]))
 
-  def one(nu, p, key):
-    return train(nu, p, key)
-
-  program = jax.jit(jax.vmap(one))
+  program = jax.jit(jax.vmap(train))
   started = time.perf_counter()
   compiled = program.lower(nus, probs, keys).compile()
   compile_s = time.perf_counter() - started
