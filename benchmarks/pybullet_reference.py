@@ -6,10 +6,12 @@ dependency):
   python3 -m venv /tmp/pyb && /tmp/pyb/bin/pip install pybullet==3.2.7 gym==0.23.1 "setuptools<70"
   /tmp/pyb/bin/python benchmarks/pybullet_reference.py --pybullet /tmp/pybullet.json
 
-It prints, for seeds 0-7 of InvertedPendulumSwingupBulletEnv-v0 and
+It records, for seeds 0-7 of InvertedPendulumSwingupBulletEnv-v0 and
 InvertedDoublePendulumBulletEnv-v0: the reset angles PyBullet drew, the velocity change after
 one step of a = +1, the cart travel after ten, and for the double pendulum the steps until
 done with a = 0, the mean reward per step until then, and the first observation and reward.
+For CartPoleContinuousBulletEnv-v0: the reset state, the observation after one step of +10 N,
+and the steps until done (and the 10th observation) under 10 sin(0.2 t) N, 0 N and +10 N.
 Then, in the project's environment,
 
   python benchmarks/pybullet_reference.py --compare /tmp/pybullet.json [--backend generalized]
@@ -21,10 +23,18 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 
 import _repo  # noqa: F401  (the checkout's root on sys.path: experiments/ is not installed)
 
 SWINGUP, DOUBLE = "InvertedPendulumSwingupBulletEnv-v0", "InvertedDoublePendulumBulletEnv-v0"
+CARTPOLE = "CartPoleContinuousBulletEnv-v0"
+# The cart-pole's test forces in N, by step t (PyBullet's action is the force).
+CARTPOLE_FORCES = {
+  "sine": lambda t: 10.0 * math.sin(0.2 * t),
+  "zero": lambda t: 0.0,
+  "push": lambda t: 10.0,
+}
 
 
 def measure_pybullet(seeds: int = 8) -> dict:
@@ -61,6 +71,23 @@ def measure_pybullet(seeds: int = 8) -> dict:
         row.update(fall=steps, rps=total / steps, first_obs=first[0], first_reward=first[1])
       rows.append(row)
     out[name] = rows
+  env = gym.make(CARTPOLE)
+  rows = []
+  for seed in range(seeds):
+    env.seed(seed)
+    start = env.reset()
+    after, *_ = env.step(np.array([10.0]))
+    row = {"start": start.tolist(), "push1": after.tolist()}
+    for name, force in CARTPOLE_FORCES.items():
+      env.seed(seed)
+      env.reset()
+      observations, done = [], False
+      while not done:
+        obs, _, done, _ = env.step(np.array([force(len(observations))]))
+        observations.append(obs.tolist())
+      row[name] = {"steps": len(observations), "obs10": observations[min(9, len(observations) - 1)]}
+    rows.append(row)
+  out[CARTPOLE] = rows
   return out
 
 
@@ -99,6 +126,25 @@ def compare(reference: dict, backend: str) -> None:
           f"  first obs max diff {diff:.1e}"
         )
       print(line, flush=True)
+
+  env = make_env("cartpole", backend=backend)
+  step = jax.jit(env.step)
+  print(f"\ncartpole ({backend}): ours vs PyBullet (steps until done under each force)")
+  for row in reference[CARTPOLE]:
+    start = env.from_physics(env.brax_env.reset_at(jnp.asarray(row["start"])), jax.random.key(0))
+    diff = np.max(np.abs(np.asarray(step(start, jnp.ones(1)).obs) - np.array(row["push1"])))
+    line = f"  start {np.round(row['start'], 3)}  one push: max diff {diff:.1e}"
+    for name, force in CARTPOLE_FORCES.items():
+      state, observations = start, []
+      while not (observations and (float(state.terminated) or float(state.truncated))):
+        state = step(state, jnp.array([force(len(observations)) / 10.0]))
+        observations.append(np.asarray(state.final_obs))
+      obs10 = observations[min(9, len(observations) - 1)]
+      line += (
+        f"  {name} {len(observations)} / {row[name]['steps']}"
+        f" (obs10 diff {np.max(np.abs(obs10 - np.array(row[name]['obs10']))):.1e})"
+      )
+    print(line, flush=True)
 
 
 def main() -> None:

@@ -89,7 +89,8 @@ def _study_args(p: argparse.ArgumentParser) -> None:
   study, task, network, agent = StudyConfig(), TaskConfig(), NetworkConfig(), AgentConfig()
   p.add_argument("--seeds", type=_positive_int, default=study.seeds, help="trials per method")
   p.add_argument("--backend", choices=BACKENDS, default=None, help="default: the task's")
-  p.add_argument("--episode-length", type=_positive_int, default=task.episode_length)
+  p.add_argument("--episode-length", type=_positive_int, default=task.episode_length,
+                 help="time limit in steps (default: the task's, 1000; cartpole 200)")  # fmt: skip
   p.add_argument("--hidden-layers", type=_positive_int, default=network.hidden_layers,
                  help="L (paper: 5)")  # fmt: skip
   p.add_argument("--hidden-units", type=_positive_int, default=network.hidden_units,

@@ -47,6 +47,8 @@ class TaskSpec:
     in_paper: one of the paper's four tasks (`reproduce` runs these).
     success_score: the test score at or above which an agent counts as a success in the
       reports' success counts (our threshold, stated with its reason in `TASK_TABLE`).
+    episode_length: the time limit in steps (the paper: 1000; PyBullet's cart-pole is
+      registered with 200).
   """
 
   name: str
@@ -55,6 +57,7 @@ class TaskSpec:
   backend: str
   in_paper: bool = True
   success_score: float | None = None
+  episode_length: int = 1000
 
 
 TASK_TABLE: dict[str, TaskSpec] = {
@@ -72,9 +75,18 @@ TASK_TABLE: dict[str, TaskSpec] = {
       "halfcheetah", env="halfcheetah", episodes=1500, backend="spring", success_score=500.0
     ),
     TaskSpec("ant", env="ant", episodes=1500, backend="spring", success_score=1000.0),
-    # The appendix's cart-pole; its budget is not stated in the paper: 150 (the Swingup
-    # budget) is our choice.
-    TaskSpec("cartpole", env="inverted_pendulum", episodes=150, backend="mjx", in_paper=False),
+    # The appendix's cart-pole (PyBullet's CartPoleContinuousBulletEnv-v0, 200-step episodes);
+    # its budget is not stated in the paper: 150 episodes (the Swingup budget) is our choice.
+    # Success 190: the registration's reward_threshold.
+    TaskSpec(
+      "cartpole",
+      env="CartPole",
+      episodes=150,
+      backend="mjx",
+      in_paper=False,
+      success_score=190.0,
+      episode_length=200,
+    ),
   )
 }
 TASKS = tuple(TASK_TABLE)
@@ -98,7 +110,8 @@ class TaskConfig:
     task: one of `TASKS` (swingup, double_pendulum, halfcheetah, ant, cartpole).
     backend: a Brax physics backend, or None for the task's measured default
       (`TaskSpec.backend`).
-    episode_length: steps before an episode is truncated (the paper: 1000).
+    episode_length: steps before an episode is truncated; None for the task's
+      (`TaskSpec.episode_length`: 1000 as the paper, 200 for the cart-pole).
     episodes: the learning budget in episodes (Table 1); None for the task's default.
     max_steps: an optional cap on each agent's learning steps: an agent stops learning
       after `episodes` episodes or `max_steps` steps, whichever comes first (an episode
@@ -108,7 +121,7 @@ class TaskConfig:
 
   task: str = struct.field(pytree_node=False, default="swingup")
   backend: str | None = struct.field(pytree_node=False, default=None)
-  episode_length: int = struct.field(pytree_node=False, default=1000)
+  episode_length: int | None = struct.field(pytree_node=False, default=None)
   episodes: int | None = struct.field(pytree_node=False, default=None)
   max_steps: int | None = struct.field(pytree_node=False, default=None)
 
@@ -117,9 +130,16 @@ class TaskConfig:
     return task_spec(self.task).episodes if self.episodes is None else self.episodes
 
   @property
+  def max_episode_steps(self) -> int:
+    """The time limit in steps: `episode_length`, or the task's when that is None."""
+    if self.episode_length is None:
+      return task_spec(self.task).episode_length
+    return self.episode_length
+
+  @property
   def step_budget(self) -> int:
     """Learning steps per agent at most: the cap, or the episodes at full length."""
-    full = self.episode_budget * self.episode_length
+    full = self.episode_budget * self.max_episode_steps
     return full if self.max_steps is None else min(full, self.max_steps)
 
 

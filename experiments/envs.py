@@ -14,7 +14,8 @@ Tasks (PyBullet originals -> Brax analogues):
                    inverted_double_pendulum model (`DoublePendulum`).
   halfcheetah      HalfCheetahBulletEnv -> `halfcheetah`.
   ant              AntBulletEnv -> `ant`.
-  cartpole         CartPoleContinuousBulletEnv (appendix) -> `inverted_pendulum`.
+  cartpole         CartPoleContinuousBulletEnv (appendix), rebuilt from PyBullet's
+                   cartpole.urdf and stepped as PyBullet steps it (`CartPole`).
 """
 
 from __future__ import annotations
@@ -36,11 +37,13 @@ from experiments.config import BACKENDS, DEFAULT_BACKENDS, TASKS, task_spec
 
 __all__ = [
   "BACKENDS",
+  "CARTPOLE_DT",
   "DEFAULT_BACKENDS",
   "PYBULLET_BACKENDS",
   "PYBULLET_DT",
   "REBUILT_ENVS",
   "TASKS",
+  "CartPole",
   "DoublePendulum",
   "EnvState",
   "EpisodicEnv",
@@ -258,11 +261,98 @@ class DoublePendulum(brax_base.PipelineEnv):
     return obs, x2, y2
 
 
+# PyBullet's CartPoleBulletEnv (pybullet_envs/bullet/cartpole_bullet.py): p.setTimeStep(0.02),
+# one physics step per env step.
+CARTPOLE_DT = 0.02
+
+# pybullet_data/cartpole.urdf as MJCF: a massless rail, a 1 kg cart on a prismatic joint
+# (limits +-15 m) and a 0.1 kg pole on a hinge about y whose centre of mass is 0.5 m above the
+# hinge. The URDF writes an inertia of 1.0 about every axis, but PyBullet's loadURDF (without
+# URDF_USE_INERTIA_FROM_FILE) computes it from the collision boxes, and that is what it
+# simulates (measured: one 10 N step changes theta_dot by -0.29 rad/s, as the box's inertia
+# gives, not -0.009): the boxes' inertias are written here. No damping (the env sets the
+# links' damping to 0), no contacts (PyBullet does not collide a body's own links and the scene
+# has no ground). A 10 N motor: the action space is [-10, 10] N, the policy's [-1, 1] scaled.
+_CARTPOLE_MJCF = f"""
+<mujoco model="pybullet cartpole">
+  <compiler angle="radian" inertiafromgeom="false"/>
+  <option gravity="0 0 -{PYBULLET_GRAVITY}" timestep="{CARTPOLE_DT}"/>
+  <default><geom contype="0" conaffinity="0"/><joint armature="0" damping="0"/></default>
+  <worldbody>
+    <body name="cart" pos="0 0 0">
+      <joint name="slider" type="slide" axis="1 0 0" limited="true" range="-15 15"/>
+      <inertial pos="0 0 0" mass="1"
+                diaginertia="0.0241667 0.0241667 0.0416667"/>
+      <geom name="cart" type="box" size="0.25 0.25 0.1"/>
+      <body name="pole" pos="0 0 0">
+        <joint name="hinge" type="hinge" axis="0 1 0" limited="false"/>
+        <inertial pos="0 0 0.5" mass="0.1" diaginertia="0.00835417 0.00835417 4.16667e-05"/>
+        <geom name="pole" type="box" pos="0 0 0.5" size="0.025 0.025 0.5"/>
+      </body>
+    </body>
+  </worldbody>
+  <actuator>
+    <motor name="push" joint="slider" gear="10" ctrllimited="true" ctrlrange="-1 1"/>
+  </actuator>
+</mujoco>
+"""
+
+
+class CartPole(brax_base.PipelineEnv):
+  """PyBullet's CartPoleContinuousBulletEnv-v0 on PyBullet's own cart-pole model.
+
+  As PyBullet 3.2.7 (`pybullet_envs.bullet.cartpole_bullet`, `cartpole.urdf`, registered
+  with 200 steps per episode): gravity 9.8, one physics step of 0.02 s per env step, a
+  force of 10 clip(a, -1, 1) N on the cart (PyBullet's action space is [-10, 10] N and its
+  env applies the action as the force unclipped: the scaling from the policy's [-1, 1] is
+  ours), reward 1 every step, termination when |x| > 0.4 m or |theta| > 12 degrees, reset of
+  (theta, theta_dot, x, x_dot) each U(-0.05, 0.05), observation (theta, theta_dot, x, x_dot).
+  The 200-step time limit is the task's `episode_length` (`TaskSpec`).
+  """
+
+  FORCE = 10  # N per unit action: PyBullet's force_mag, the bound of its action space
+  X_LIMIT = 0.4  # m
+  THETA_LIMIT = 12 * 2 * 3.141592653589793 / 360  # rad, as PyBullet writes it
+
+  def __init__(self, backend: str = "mjx", **kwargs: Any):
+    _check_pybullet_backend("cartpole", backend)
+    sys = mjcf.loads(_CARTPOLE_MJCF)
+    super().__init__(sys=sys, backend=backend, n_frames=1, **kwargs)
+
+  def reset(self, rng: jax.Array) -> brax_base.State:
+    return self.reset_at(jax.random.uniform(rng, (4,), minval=-0.05, maxval=0.05))
+
+  def reset_at(self, start: jax.Array) -> brax_base.State:
+    """The state at `start` = (theta, theta_dot, x, x_dot), PyBullet's order."""
+    theta, theta_dot, x, x_dot = jnp.asarray(start, jnp.float32)
+    q, qd = jnp.stack([x, theta]), jnp.stack([x_dot, theta_dot])
+    pipeline_state = self.pipeline_init(q, qd)
+    zero = jnp.zeros(())
+    obs = self._get_obs(pipeline_state)
+    return brax_base.State(pipeline_state, obs, zero, zero, {}, {"time_out": zero})
+
+  def step(self, state: brax_base.State, action: jax.Array) -> brax_base.State:
+    pipeline_state = self.pipeline_step(state.pipeline_state, jnp.clip(action, -1.0, 1.0))
+    obs = self._get_obs(pipeline_state)
+    theta, x = pipeline_state.q[1], pipeline_state.q[0]
+    done = ((jnp.abs(x) > self.X_LIMIT) | (jnp.abs(theta) > self.THETA_LIMIT)).astype(jnp.float32)
+    return state.replace(pipeline_state=pipeline_state, obs=obs, reward=jnp.ones(()), done=done)
+
+  @property
+  def observation_size(self) -> int:
+    return 4
+
+  def _get_obs(self, pipeline_state) -> jax.Array:
+    q, qd = pipeline_state.q, pipeline_state.qd
+    return jnp.stack([q[1], qd[1], q[0], qd[0]])
+
+
 # The PyBullet rebuilds, by the name `TaskSpec.env` gives them (every other task is one of
 # Brax's own environments, by its registry name).
 REBUILT_ENVS: dict[str, type[brax_base.PipelineEnv]] = {
   "SwingUp": SwingUp,
   "DoublePendulum": DoublePendulum,
+  "CartPole": CartPole,
 }
 
 
@@ -390,14 +480,17 @@ class EpisodicEnv:
     )
 
 
-def make_env(task: str, backend: str | None = None, episode_length: int = 1000) -> EpisodicEnv:
+def make_env(
+  task: str, backend: str | None = None, episode_length: int | None = None
+) -> EpisodicEnv:
   """The named task on a Brax backend, with episodes and auto-reset.
 
   Args:
     task: one of `TASKS`: swingup, double_pendulum, halfcheetah, ant, cartpole.
     backend: one of `BACKENDS` (generalized, positional, spring, mjx), or None for
       the task's measured default (`DEFAULT_BACKENDS`).
-    episode_length: the time limit, in steps (the paper: 1000).
+    episode_length: the time limit, in steps, or None for the task's
+      (`TaskSpec.episode_length`: 1000 as the paper, 200 for the cart-pole).
 
   Returns:
     An `EpisodicEnv`.
@@ -410,6 +503,7 @@ def make_env(task: str, backend: str | None = None, episode_length: int = 1000) 
   """
   spec = task_spec(task)
   backend = spec.backend if backend is None else backend
+  episode_length = spec.episode_length if episode_length is None else episode_length
   if backend not in BACKENDS:
     raise ValueError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
   if int(episode_length) != episode_length or episode_length < 1:

@@ -231,7 +231,7 @@ def evaluate_agent(
 
 def make_train(config: StudyConfig) -> Trainer:
   """Builds the study's pure functions (see the module docstring)."""
-  env = make_env(config.task.task, config.task.backend, config.task.episode_length)
+  env = make_env(config.task.task, config.task.backend, config.task.max_episode_steps)
   networks = agent_lib.make_networks(env.action_size, config.network)
   budget = config.task.episode_budget
   max_steps = config.task.step_budget

@@ -25,6 +25,11 @@ def test_paper_defaults():
   assert TASK_EPISODES["halfcheetah"] == 1500 and TASK_EPISODES["ant"] == 1500
   assert TaskConfig().episode_budget == 150 and TaskConfig(task="ant").episode_budget == 1500
   assert TaskConfig(episodes=3).episode_budget == 3
+  # Episodes of at most 1000 steps (the paper), 200 on the cart-pole (PyBullet registers it so).
+  assert TaskConfig().max_episode_steps == 1000 and TaskConfig("ant").step_budget == 1_500_000
+  assert TaskConfig("cartpole").max_episode_steps == 200
+  assert TaskConfig("cartpole").step_budget == 150 * 200
+  assert TaskConfig("cartpole", episode_length=50).max_episode_steps == 50
   # t-soft's rule: the library's default, the paper's (no epsilon, the sigma^2 warm start).
   assert (agent.target_eps, agent.target_warm_start) == (0.0, True)
   assert target_rule("mdrl") == {"target_eps": 1e-8, "target_warm_start": False}

@@ -80,14 +80,14 @@ def test_termination_is_not_truncation():
   state = env.reset(jax.random.PRNGKey(0))
   ended = None
   for t in range(1, 50):
-    state = step(state, jnp.ones(1))  # full push: the pole falls past 0.2 rad
+    state = step(state, jnp.ones(1))  # full push: the pole tips back past 12 degrees
     if float(state.terminated) == 1.0:
       ended = t
       break
   assert ended is not None and ended < 1000
   assert float(state.truncated) == 0.0
-  assert abs(float(state.final_obs[1])) > 0.2  # the true last angle, past the limit
-  assert abs(float(state.obs[1])) <= 0.01  # the next episode's start
+  assert abs(float(state.final_obs[0])) > 0.2  # the true last angle, past the limit
+  assert abs(float(state.obs[0])) <= 0.05  # the next episode's start
   assert int(state.episode_step) == 0
 
 
@@ -101,8 +101,9 @@ def test_same_key_same_rollout():
 
 
 def test_step_many_is_the_vmapped_step_with_resets_only_when_an_episode_ends():
-  # Cart-pole under full pushes: terminations at different times and truncations at 7.
-  env = make_env("cartpole", backend="generalized", episode_length=7)
+  # Cart-pole under full pushes: terminations at different times (7-9 steps) and
+  # truncations at 12 (the gentle pushes).
+  env = make_env("cartpole", backend="generalized", episode_length=12)
   states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(5), 6))
   actions = jnp.array([-1.0, -0.05, 0.0, 0.0, 0.05, 1.0])[:, None]
 

@@ -1,8 +1,9 @@
-"""Swingup and DoublePendulum step like PyBullet's originals, checked through `make_env`.
+"""Swingup, DoublePendulum and CartPole step like PyBullet's originals, checked through `make_env`.
 
 The reference numbers were measured from PyBullet 3.2.7 (`InvertedPendulumSwingupBulletEnv-v0`,
-`InvertedDoublePendulumBulletEnv-v0`, gym 0.23.1) for seeds 0-7: each row starts from the reset
-angles PyBullet drew for that seed, so ours is replayed from the same state.
+`InvertedDoublePendulumBulletEnv-v0`, `CartPoleContinuousBulletEnv-v0`, gym 0.23.1) for seeds
+0-7: each row starts from the reset state PyBullet drew for that seed, so ours is replayed from
+the same state.
 `benchmarks/pybullet_reference.py --pybullet` measures them again (in a scratch venv with PyBullet).
 """
 
@@ -13,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from experiments.envs import PYBULLET_DT, make_env
+from experiments.envs import CARTPOLE_DT, PYBULLET_DT, make_env
 
 # (reset angle(s), velocity change after one step of a = +1, cart travel after ten)
 SWINGUP_PYBULLET = [
@@ -102,6 +103,27 @@ DOUBLE_PYBULLET = [
     9.357058,
   ),
 ]
+
+# (reset (theta, theta_dot, x, x_dot); the observation after one step of +10 N; steps until
+#  done under 10 sin(0.2 t) N and the 10th observation then; steps until done at 0 N; at +10 N)
+CARTPOLE_PYBULLET = [
+  ([0.013696, -0.023021, -0.045903, -0.048347], [0.007473, -0.311158, -0.042971, 0.146567],
+   12, [-0.149724, -2.019014, 0.049899, 1.242193], 50, 9),
+  ([0.001182, 0.045046, -0.035584, 0.044865], [-0.003759, -0.247067, -0.030785, 0.239961],
+   12, [-0.151741, -1.974058, 0.079001, 1.336448], 45, 9),
+  ([-0.023839, -0.020151, 0.031423, -0.040808], [-0.030240, -0.320058, 0.034515, 0.154638],
+   11, [-0.200064, -2.139325, 0.129310, 1.254660], 34, 8),
+  ([-0.041435, -0.026319, 0.030127, 0.008216], [-0.048067, -0.331577, 0.034205, 0.203898],
+   10, [-0.225191, -2.203502, 0.138085, 1.305873], 27, 7),
+  ([0.044306, 0.001133, 0.047624, -0.041916], [0.038764, -0.277062, 0.050675, 0.152535],
+   13, [-0.102563, -1.883291, 0.144192, 1.243940], 28, 9),
+  ([0.030500, 0.030794, 0.001533, -0.021420], [0.025462, -0.251922, 0.004997, 0.173243],
+   13, [-0.114891, -1.892769, 0.102400, 1.266139], 30, 9),
+  ([0.003816, -0.015673, -0.013093, -0.012550], [-0.002323, -0.306954, -0.009443, 0.182508],
+   12, [-0.161553, -2.042734, 0.090018, 1.279272], 124, 8),
+  ([0.012510, 0.039721, 0.027569, -0.027479], [0.007534, -0.248795, 0.030918, 0.167452],
+   12, [-0.137485, -1.942716, 0.127508, 1.262576], 37, 9),
+]  # fmt: skip
 
 
 BATCH = 8  # every test steps 8 environments: one compiled reset and step per task
@@ -248,3 +270,55 @@ def test_spring_and_positional_are_refused_for_the_pybullet_pendulums():
   for name in ("swingup", "double_pendulum"):
     with pytest.raises(ValueError, match="mjx and generalized"):
       make_env(name, backend="spring")
+
+
+def cartpole_rollout(backend, force):
+  """Steps until the first termination (per row) and every observation, under `force(t)` N."""
+  _, step, _, _ = task("cartpole", backend)
+  states = start_at("cartpole", [r[0] for r in CARTPOLE_PYBULLET], backend)
+  ended, first_end, observations = np.zeros(BATCH, bool), np.zeros(BATCH, int), []
+  for t in range(200):
+    states = step(states, jnp.full((BATCH, 1), force(t) / 10.0))  # the policy's [-1, 1]
+    observations.append(np.asarray(states.final_obs))
+    done = np.asarray(states.terminated) > 0
+    first_end[done & ~ended] = t + 1
+    ended |= done
+    if ended.all():
+      break
+  return first_end, np.array(observations)
+
+
+# mjx only, to keep the suite short: generalized reproduces the same numbers
+# (`benchmarks/pybullet_reference.py --compare ... --backend generalized`).
+@pytest.mark.parametrize("backend", ["mjx"])
+def test_cartpole_matches_pybullet(backend):
+  env, step, _, _ = task("cartpole", backend)
+  assert float(env.brax_env.dt) == pytest.approx(CARTPOLE_DT)
+  states = step(start_at("cartpole", [r[0] for r in CARTPOLE_PYBULLET], backend), jnp.ones((8, 1)))
+  np.testing.assert_allclose(states.obs, [r[1] for r in CARTPOLE_PYBULLET], atol=1e-5)
+  steps, obs = cartpole_rollout(backend, lambda t: 10.0 * np.sin(0.2 * t))
+  np.testing.assert_array_equal(steps, [r[2] for r in CARTPOLE_PYBULLET])
+  np.testing.assert_allclose(obs[9], [r[3] for r in CARTPOLE_PYBULLET], atol=1e-4)
+  steps, _ = cartpole_rollout(backend, lambda t: 0.0)  # the pole falls on its own
+  assert np.all(np.abs(steps - [r[4] for r in CARTPOLE_PYBULLET]) <= 1), steps
+  steps, _ = cartpole_rollout(backend, lambda t: 10.0)  # the cart leaves the track
+  np.testing.assert_array_equal(steps, [r[5] for r in CARTPOLE_PYBULLET])
+
+
+def test_cartpole_reset_reward_limits_and_force():
+  env, step, reset, _ = task("cartpole")
+  assert env.episode_length == 200 and env.observation_size == 4
+  states = reset(jax.random.split(jax.random.PRNGKey(0), BATCH))
+  assert bool(jnp.all(jnp.abs(states.obs) <= 0.05 + 1e-7))
+  assert float(jnp.std(states.obs)) > 0.015  # all four drawn, and really random
+  # The force saturates at |a| = 1 (10 N): a = 5 moves like a = 1.
+  big = step(states, jnp.full((BATCH, 1), 5.0))
+  one = step(states, jnp.ones((BATCH, 1)))
+  np.testing.assert_allclose(big.obs, one.obs, rtol=1e-6)
+  np.testing.assert_array_equal(one.reward, 1.0)
+  # Done exactly past |x| = 0.4 m or |theta| = 12 degrees, from the stepped state.
+  for _ in range(20):
+    states = step(states, jnp.where(jnp.arange(BATCH)[:, None] % 2 == 0, 1.0, -0.3))
+    obs = np.asarray(states.final_obs)
+    beyond = (np.abs(obs[:, 2]) > 0.4) | (np.abs(obs[:, 0]) > 12 * 2 * np.pi / 360)
+    np.testing.assert_array_equal(np.asarray(states.terminated) > 0, beyond)

@@ -57,9 +57,11 @@ def test_finished_agents_stop_learning_and_counting():
     carry = run_chunk(carry, methods)
     episodes = np.asarray(carry.episodes)
     assert np.all(episodes <= budget)
+    # The optimiser's state and the traces are never read again and not masked (train.py).
+    kept = carry.replace(agent=carry.agent.replace(opt_state=None, traces=None))
     for i in np.flatnonzero(episodes >= budget):
-      snapshot = jax.tree.map(lambda x, i=i: np.asarray(x[i]), carry)
-      if i in frozen:  # once finished, nothing about the agent changes any more
+      snapshot = jax.tree.map(lambda x, i=i: np.asarray(x[i]), kept)
+      if i in frozen:  # once finished, nothing else about the agent changes any more
         chex.assert_trees_all_equal(snapshot, frozen[i])
       frozen[i] = snapshot
     if len(frozen) == len(config.grid) and len(set(np.asarray(carry.steps))) > 1:
