@@ -175,7 +175,7 @@ def run(
   """Runs soft and t-soft x clean and corrupted x seeds in one program; writes evals.csv."""
   out_dir = Path(out_dir)
   out_dir.mkdir(parents=True, exist_ok=True)
-  _, train = make_study(agent, task, steps, eval_every, scale=scale)
+  algo, train = make_study(agent, task, steps, eval_every, scale=scale)
   conditions = [(nu, p) for nu in (math.inf, 1.0) for p in (0.0, prob)]
   grid = [(nu, p, s) for nu, p in conditions for s in range(seeds)]
   nus = jnp.array([g[0] for g in grid], jnp.float32)
@@ -214,6 +214,7 @@ def run(
       model="with probability prob the learning reward r is replaced by scale * r",
     ),
     rejax_defaults_otherwise=True,
+    learning_starts=int(algo.fill_buffer),
     agents=len(grid),
     compile_s=round(compile_s, 1),
     wall_s=round(wall_s, 1),

@@ -70,3 +70,37 @@ def test_a_tiny_study_runs_and_reports(tmp_path):
   assert "| sac | pendulum | clean |" in summary
   assert "| sac | pendulum | corrupted (0.01) |" in summary
   assert (tmp_path / "offpolicy_sac_pendulum.png").exists()
+  assert "| return drop | sac | pendulum |" in summary
+  assert "| target Q shift | sac | pendulum |" in summary
+  # No update before rejax's fill_buffer (2,048 steps): no tau_i to report after it.
+  assert "| sac | pendulum | clean | — | — | — |" in summary
+  assert "| sac | pendulum | 512 | 256 | 8 |" in summary  # the run's budget, from config.json
+
+
+def _synthetic_rows(shift_tsoft, seeds=8):
+  """evals.csv rows: soft's corrupted runs lose 100 and gain 50 in Q, t-soft's `shift_tsoft`."""
+  rng = np.random.default_rng(0)
+  rows = []
+  for method, shift in (("soft", 100.0), ("t-soft", shift_tsoft)):
+    for corruption in (0.0, 0.01):
+      for seed in range(seeds):
+        for k, step in enumerate((0, 2048, 4096, 8192)):
+          score = 10.0 * k + rng.normal() - (shift if corruption and k else 0.0)
+          q = -50.0 + rng.normal() + (shift / 2 if corruption and k else 0.0)
+          rows.append(
+            dict(agent="sac", task="pendulum", method=method, corruption=corruption, seed=seed,
+                 eval=k, step=step, **{"return": score}, rate_mean=0.005, rate_min=0.004,
+                 rate_max=0.006, divergence=0.01, q_target=q)
+          )  # fmt: skip
+  return {("sac", "pendulum"): rows}
+
+
+def test_robustness_verdicts_follow_which_method_stays_closer_to_clean():
+  closer = {r["measure"]: r for r in report.robustness(_synthetic_rows(shift_tsoft=10.0))}
+  assert closer["return drop"]["verdict"] == "holds"
+  assert closer["target Q shift"]["verdict"] == "holds"
+  assert closer["return drop"]["diff"] == pytest.approx(90.0, abs=2.0)
+  farther = {r["measure"]: r for r in report.robustness(_synthetic_rows(shift_tsoft=300.0))}
+  assert farther["return drop"]["verdict"] == "does not hold"
+  same = {r["measure"]: r for r in report.robustness(_synthetic_rows(shift_tsoft=100.0))}
+  assert same["return drop"]["verdict"] == "inconclusive"

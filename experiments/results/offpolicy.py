@@ -6,6 +6,7 @@ agent and task) and writes `offpolicy.md` and one figure per (agent, task).
 
 from __future__ import annotations
 
+import json
 from collections import defaultdict
 from pathlib import Path
 
@@ -18,6 +19,8 @@ REPORT_FILE = "offpolicy.md"
 # A run's final score: the mean clean return over its last FINAL_EVALS evaluations.
 FINAL_EVALS = 2
 METHODS = ("soft", "t-soft")
+# rejax's `fill_buffer` default: no update before this step (a run's config.json may say).
+LEARNING_STARTS = 2048
 
 
 def load_runs(root: Path) -> dict[tuple[str, str], list[dict]]:
@@ -30,6 +33,21 @@ def load_runs(root: Path) -> dict[tuple[str, str], list[dict]]:
   if not runs:
     raise ValueError(f"no evals.csv under {root}")
   return runs
+
+
+def load_configs(root: Path) -> dict[tuple[str, str], dict]:
+  """(agent, task) -> its run's config.json (budgets, throughput), where there is one."""
+  configs = {}
+  for path in sorted(Path(root).rglob("config.json")):
+    config = json.loads(path.read_text())
+    if "agent" in config and "task" in config:
+      configs[(config["agent"], config["task"])] = config
+  return configs
+
+
+def learning_steps(rows: list[dict], learning_starts: int = LEARNING_STARTS) -> list[int]:
+  """The evaluations' indices after the first update (before it the critic has not moved)."""
+  return sorted({int(r["eval"]) for r in rows if int(r["step"]) > learning_starts})
 
 
 def curves(rows: list[dict], field: str) -> dict[tuple[str, float], np.ndarray]:
@@ -58,7 +76,7 @@ def _verdict(diff: float, p: float) -> str:
 
 def comparisons(runs) -> list[dict]:
   """Per (agent, task, corruption): t-soft's final score against soft's (Welch, then Holm
-  over all rows); per (agent, task): the drop from clean to corrupted of each method."""
+  over all rows)."""
   rows = []
   for (agent, task), data in sorted(runs.items()):
     scores = final_scores(data)
@@ -79,10 +97,55 @@ def comparisons(runs) -> list[dict]:
           seeds=len(soft),
         )
       )
+  _holm_verdicts(rows)
+  return rows
+
+
+def _holm_verdicts(rows: list[dict]) -> None:
+  """Holm over the rows' p; the verdict of "t-soft better" by the sign of `diff`."""
   for row, adjusted in zip(rows, holm([r["p"] for r in rows]), strict=True):
     row["p_holm"] = adjusted
     row["verdict"] = _verdict(row["diff"], adjusted)
-  return rows
+
+
+def robustness(runs) -> list[dict]:
+  """Per (agent, task) with corrupted runs: does t-soft stay closer to its clean runs?
+
+  Per seed, the return's drop (clean final score - corrupted) and the target critic's shift
+  |Q corrupted - Q clean| at the end, for each method; Welch's test of t-soft against
+  soft and Holm over the rows, per measure. `diff` > 0 means t-soft closer to clean.
+  """
+  drops, shifts = [], []
+  for (agent, task), data in sorted(runs.items()):
+    scores = final_scores(data)
+    q = {k: v[:, -1] for k, v in curves(data, "q_target").items()}
+    corrupted = sorted({c for _, c in scores if c > 0})
+    if not corrupted:
+      continue
+    c = corrupted[-1]
+    # Paired by seed (a seed's clean and corrupted runs start from the same key), so the
+    # clean runs' spread is in the drop's.
+    drop = {m: scores[(m, 0.0)] - scores[(m, c)] for m in METHODS}
+    shift = {m: np.abs(q[(m, c)] - q[(m, 0.0)]) for m in METHODS}
+    for out, values in ((drops, drop), (shifts, shift)):
+      out.append(
+        dict(
+          agent=agent,
+          task=task,
+          corruption=c,
+          soft=mean_ci(values["soft"]),
+          tsoft=mean_ci(values["t-soft"]),
+          p=welch_p_value(values["t-soft"], values["soft"]),
+          diff=float(values["soft"].mean() - values["t-soft"].mean()),
+          q_clean={m: float(q[(m, 0.0)].mean()) for m in METHODS},
+          q_corrupted={m: float(q[(m, c)].mean()) for m in METHODS},
+        )
+      )
+  for rows in (drops, shifts):
+    _holm_verdicts(rows)
+  return [dict(measure="return drop", **r) for r in drops] + [
+    dict(measure="target Q shift", **r) for r in shifts
+  ]
 
 
 def write_report(root: Path) -> Path:
@@ -109,37 +172,64 @@ def write_report(root: Path) -> Path:
       f"| {r['tsoft'][0]:.1f} ± {r['tsoft'][1]:.1f} | {r['diff']:+.1f} | {r['p']:.2g} "
       f"| {r['p_holm']:.2g} | {r['verdict']} | {r['q_soft']:.3g} | {r['q_tsoft']:.3g} |"
     )
-  lines += ["", "## Drop from clean to corrupted rewards (clean - corrupted final score)", ""]
-  lines += ["| agent | task | soft | t-soft | p (drops differ) |", "|---|---|---:|---:|---:|"]
-  for (agent, task), data in sorted(runs.items()):
-    scores = final_scores(data)
-    corrupted = [c for _, c in scores if c > 0]
-    if not corrupted:
-      continue
-    c = max(corrupted)
-    drops = {m: scores[(m, 0.0)] - scores[(m, c)] for m in METHODS}
-    soft, tsoft = mean_ci(drops["soft"]), mean_ci(drops["t-soft"])
-    p = welch_p_value(drops["t-soft"], drops["soft"])
-    lines.append(
-      f"| {agent} | {task} | {soft[0]:.1f} ± {soft[1]:.1f} | {tsoft[0]:.1f} ± {tsoft[1]:.1f} "
-      f"| {p:.2g} |"
-    )
   lines += [
     "",
-    "## t-soft's tau_i of the critic target (mean over evaluations after the first)",
+    "## Does t-soft stay closer to the clean run? (corrupted against clean)",
     "",
+    "Per seed (its clean and corrupted runs start from the same key): the return's drop (clean",
+    "final score - corrupted) and the target critic's shift |Q corrupted - Q clean| at the end.",
+    'Verdict of "t-soft closer to clean than soft" on the Holm-adjusted p (over the rows of',
+    "each measure).",
+    "",
+    "| measure | agent | task | soft | t-soft | soft - t-soft | p | Holm | verdict"
+    " | Q clean → corrupted, soft | t-soft |",
+    "|---|---|---|---:|---:|---:|---:|---:|---|---:|---:|",
   ]
+  for r in robustness(runs):
+    qc, qx = r["q_clean"], r["q_corrupted"]
+    lines.append(
+      f"| {r['measure']} | {r['agent']} | {r['task']} | {r['soft'][0]:.1f} ± {r['soft'][1]:.1f} "
+      f"| {r['tsoft'][0]:.1f} ± {r['tsoft'][1]:.1f} | {r['diff']:+.1f} | {r['p']:.2g} "
+      f"| {r['p_holm']:.2g} | {r['verdict']} | {qc['soft']:.3g} → {qx['soft']:.3g} "
+      f"| {qc['t-soft']:.3g} → {qx['t-soft']:.3g} |"
+    )
+  configs = load_configs(root)
   lines += [
+    "",
+    "## t-soft's tau_i of the critic target (over the evaluations after learning starts)",
+    "",
+    "Before the first update (rejax's `fill_buffer` steps) the critic equals its target and",
+    "tau_i sits at its ceiling; those evaluations are left out.",
+    "",
     "| agent | task | rewards | mean tau_i | lowest min | highest max |",
     "|---|---|---|---:|---:|---:|",
   ]
-  for (agent, task), data in sorted(runs.items()):
+  for key, data in sorted(runs.items()):
+    starts = configs.get(key, {}).get("learning_starts", LEARNING_STARTS)
+    after = learning_steps(data, starts)
     means, mins, maxs = (curves(data, f) for f in ("rate_mean", "rate_min", "rate_max"))
-    for key in sorted(k for k in means if k[0] == "t-soft"):
-      rewards = "clean" if key[1] == 0 else f"corrupted ({key[1]:g})"
+    for method_key in sorted(k for k in means if k[0] == "t-soft"):
+      rewards = "clean" if method_key[1] == 0 else f"corrupted ({method_key[1]:g})"
+      if not after:
+        lines.append(f"| {key[0]} | {key[1]} | {rewards} | — | — | — |")
+        continue
       lines.append(
-        f"| {agent} | {task} | {rewards} | {means[key][:, 1:].mean():.5f} "
-        f"| {mins[key][:, 1:].min():.5f} | {maxs[key][:, 1:].max():.5f} |"
+        f"| {key[0]} | {key[1]} | {rewards} | {means[method_key][:, after].mean():.5f} "
+        f"| {mins[method_key][:, after].min():.5f} | {maxs[method_key][:, after].max():.5f} |"
+      )
+  if configs:
+    lines += [
+      "",
+      "## Runs",
+      "",
+      "| agent | task | steps per agent | evaluations every | agents | compile (s) | wall (s)"
+      " | agent-steps/s | date |",
+      "|---|---|---:|---:|---:|---:|---:|---:|---|",
+    ]
+    for (agent, task), c in sorted(configs.items()):
+      lines.append(
+        f"| {agent} | {task} | {c['steps']:,} | {c['eval_every']:,} | {c['agents']} "
+        f"| {c['compile_s']} | {c['wall_s']} | {c['agent_steps_per_s']:,} | {c['date']} |"
       )
   for key, data in sorted(runs.items()):
     figure = root / f"offpolicy_{key[0]}_{key[1]}.png"
