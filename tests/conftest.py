@@ -1,6 +1,9 @@
 """Shared test fixtures, and the physics check that runs before any test."""
 
+import os
+import shutil
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -10,18 +13,40 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
-def pytest_configure(config):
-  """Stop the session with one line if the installed MuJoCo and Brax do not work together.
+_SESSION_CACHE: list[str] = []
 
+
+def pytest_configure(config):
+  """A compilation cache for the session, then the physics check.
+
+  Many tests compile the same programs (the CLI's tiny study, the same agent at other
+  budgets): JAX's persistent cache, in a fresh folder per session (and shared with the
+  subprocesses the tests start), compiles each once. A folder the caller set is used as is.
+
+  The session stops with one line if the installed MuJoCo and Brax do not work together.
   Without it, every test that builds an environment fails deep inside Brax with the same
   traceback (MuJoCo 4.1 with brax 0.14.2: `no attribute 'geom_solmix'`).
   """
+  if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    _SESSION_CACHE.append(tempfile.mkdtemp(prefix="tsoft-jax-test-cache-"))
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _SESSION_CACHE[0]
+  import jax
+
+  jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+  # Every program: the tests' are small, and most compile in under JAX's default of 1 s.
+  jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+
   from experiments import compat
 
   try:
     compat.check_physics()
   except compat.UnsupportedPhysicsError as error:
     raise pytest.UsageError(str(error)) from None
+
+
+def pytest_unconfigure(config):
+  for folder in _SESSION_CACHE:
+    shutil.rmtree(folder, ignore_errors=True)
 
 
 @pytest.fixture
