@@ -33,6 +33,7 @@ if __name__ == "__main__":
 
 import numpy as np
 
+from experiments.config import TASK_EPISODES
 from experiments.results.stats import holm, mean_ci, scores_by_method, welch_p_value
 
 # factor -> [(level, method name)]; the paper's choice of each factor is marked in PAPER_CHOICE.
@@ -170,7 +171,11 @@ def main(argv: list[str] | None = None) -> int:
   sub = parser.add_subparsers(dest="command", required=True)
   run = sub.add_parser("run", help="run the study (cartpole, 17 conditions x seeds)")
   run.add_argument("--out", type=Path, required=True)
-  run.add_argument("--episodes", default=None)
+  run.add_argument(
+    "--episodes",
+    default=str(TASK_EPISODES["cartpole"]),
+    help="learning episodes per agent (default: the cart-pole's budget, 150)",
+  )
   run.add_argument("--max-steps", default=None)
   run.add_argument("--seeds", default="10")
   report = sub.add_parser("report", help="selection.md and selection.png of a finished study")
@@ -192,8 +197,7 @@ def main(argv: list[str] | None = None) -> int:
     "--out",
     str(args.out),
   ]
-  if args.episodes is not None:
-    cli += ["--episodes", args.episodes]
+  cli += ["--episodes", args.episodes]  # the study CLI's own default is a short 20
   if args.max_steps is not None:
     cli += ["--max-steps", args.max_steps]
   status = experiments_main(cli)

@@ -144,6 +144,8 @@ def test_the_run_command_is_one_cartpole_study_of_the_17_conditions(tmp_path, mo
   assert argv[argv.index("--methods") + 1].split(",") == list(selection.selection_methods())
   assert argv[argv.index("--max-steps") + 1] == "5000"
   assert argv[argv.index("--seeds") + 1] == "10"
+  # The cart-pole's budget, not the study CLI's short default of 20 episodes.
+  assert argv[argv.index("--episodes") + 1] == "150"
   # The study CLI takes the variants, and names a bad one in one line.
   from experiments.__main__ import build_parser
 
