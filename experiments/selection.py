@@ -33,7 +33,7 @@ if __name__ == "__main__":
 
 import numpy as np
 
-from experiments.config import TASK_EPISODES
+from experiments.config import TASK_EPISODES, task_spec
 from experiments.results.stats import holm, mean_ci, scores_by_method, welch_p_value
 
 # factor -> [(level, method name)]; the paper's choice of each factor is marked in PAPER_CHOICE.
@@ -110,28 +110,34 @@ def verdicts(rows: list[dict]) -> dict[str, str]:
 def write_report(out_dir: Path) -> Path:
   """selection.md (the table and the verdicts) and selection.png (one panel per factor)."""
   out_dir = Path(out_dir)
-  task, _, normalised = scores_by_method(out_dir)
+  task, raw, normalised = scores_by_method(out_dir)
   missing = [m for m in selection_methods() if m not in normalised]
   if missing:
     raise ValueError(f"{out_dir} lacks the selection study's methods {missing}")
   rows = factor_table(normalised)
+  success = task_spec(task).success_score
   lines = [
     f"# Selection study ({task}): one factor of the target update at a time",
     "",
     "Normalised test scores (by the min and max over all agents of the study), mean and 95% CI",
     "over the seeds; p: Welch's test of the paper's choice (*) against each level; Holm: the",
-    "same, Holm-adjusted over all of the table's tests.",
+    "same, Holm-adjusted over all of the table's tests. Raw: the test score (median return of",
+    "the test episodes), mean ± 95% CI; successes: agents scoring at least "
+    + (f"{success:g}." if success is not None else "(no threshold for this task)."),
     "",
-    "| factor | level | method | normalised score | p | Holm |",
-    "|---|---|---|---:|---:|---:|",
+    "| factor | level | method | normalised score | raw score | successes | p | Holm |",
+    "|---|---|---|---:|---:|---:|---:|---:|",
   ]
   for r in rows:
     mark = " *" if r["paper"] else ""
     p = "" if math.isnan(r["p"]) else f"{r['p']:.2g}"
     ph = "" if math.isnan(r["p_holm"]) else f"{r['p_holm']:.2g}"
+    scores = raw[r["method"]]
+    raw_mean, raw_ci = mean_ci(scores)
+    wins = "—" if success is None else f"{int(np.sum(scores >= success))}/{len(scores)}"
     lines.append(
       f"| {r['factor']} | {r['level']}{mark} | `{r['method']}` | {r['mean']:.2f} ± {r['ci']:.2f}"
-      f" | {p} | {ph} |"
+      f" | {raw_mean:.1f} ± {raw_ci:.1f} | {wins} | {p} | {ph} |"
     )
   lines += ["", "## Verdicts", ""]
   lines += [f"- **{factor}**: {text}" for factor, text in verdicts(rows).items()]

@@ -114,6 +114,10 @@ def test_report_names_the_best_level_and_corrects_for_many_tests(tmp_path):
   assert (tmp_path / selection.SELECTION_FIGURE).stat().st_size > 0
   assert "| nu | 10 | `t-soft[nu=10]` |" in text
   assert "**nu**: beaten: 10" in text
+  # Raw scores beside the normalised ones, and the successes at the cart-pole's 190 (none:
+  # the fake scores are about 50 and 100).
+  row = next(x for x in text.splitlines() if x.startswith("| nu | 10 |")).split("|")
+  assert 95.0 < float(row[5].split("±")[0]) < 105.0 and row[6].strip() == "0/10"
   # Every other factor: all levels alike (noise only), so no Holm-significant difference.
   for factor in ("object", "n", "tau"):
     line = next(x for x in text.splitlines() if x.startswith(f"- **{factor}**"))
