@@ -264,6 +264,7 @@ class DoublePendulum(brax_base.PipelineEnv):
 # PyBullet's CartPoleBulletEnv (pybullet_envs/bullet/cartpole_bullet.py): p.setTimeStep(0.02),
 # one physics step per env step.
 CARTPOLE_DT = 0.02
+CARTPOLE_FORCE = 10  # N per unit action: PyBullet's force_mag, the bound of its action space
 
 # pybullet_data/cartpole.urdf as MJCF: a massless rail, a 1 kg cart on a prismatic joint
 # (limits +-15 m) and a 0.1 kg pole on a hinge about y whose centre of mass is 0.5 m above the
@@ -292,7 +293,7 @@ _CARTPOLE_MJCF = f"""
     </body>
   </worldbody>
   <actuator>
-    <motor name="push" joint="slider" gear="10" ctrllimited="true" ctrlrange="-1 1"/>
+    <motor name="push" joint="slider" gear="{CARTPOLE_FORCE}" ctrllimited="true" ctrlrange="-1 1"/>
   </actuator>
 </mujoco>
 """
@@ -310,7 +311,7 @@ class CartPole(brax_base.PipelineEnv):
   The 200-step time limit is the task's `episode_length` (`TaskSpec`).
   """
 
-  FORCE = 10  # N per unit action: PyBullet's force_mag, the bound of its action space
+  FORCE = CARTPOLE_FORCE
   X_LIMIT = 0.4  # m
   THETA_LIMIT = 12 * 2 * 3.141592653589793 / 360  # rad, as PyBullet writes it
 
