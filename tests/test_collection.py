@@ -109,3 +109,34 @@ def test_a_folder_without_studies_is_an_error(tmp_path, capsys):
   with pytest.raises(ValueError, match="no finished study named after its task"):
     fake_study(tmp_path / "other", "swingup")
     results.write_collection_figures(tmp_path)
+
+
+def test_late_learning_table_measures_the_drop_from_each_agents_peak():
+  # hard rises to 10 by episode 20 and falls back to 0 (it overfits late); t-soft rises and
+  # holds. 40 episodes: a moving average of 2 episodes, the last 4 episodes are the final 10%.
+  rise = list(np.linspace(0.0, 10.0, 21))
+  curves = {
+    "hard": rise + list(np.linspace(10.0, 0.0, 21))[1:],
+    "t-soft": rise + [10.0] * 19,
+  }
+  rows = [
+    {"method": m, "seed": str(s), "episode": str(e), "return": str(v + s)}
+    for m, curve in curves.items()
+    for s in range(3)
+    for e, v in enumerate(curve)
+  ]
+  from experiments.results.report import _late_table
+
+  text = "\n".join(_late_table(rows, "t-soft"))
+  assert "moving average of 2" in text
+  hard = next(line for line in text.splitlines() if line.startswith("| hard |"))
+  cells = [c.strip() for c in hard.strip("|").split("|")]
+  # Peak: the window (9.5, 10) ends at episode 20 for seed 0: mean 9.75 + seed (mean 1).
+  assert float(cells[1]) == pytest.approx(10.75) and cells[3] == "20"
+  # Final: the mean of the last 4 episodes (1.5, 1, 0.5, 0) + seed; the drop is the same per seed.
+  assert float(cells[4]) == pytest.approx(1.75) and float(cells[6]) == pytest.approx(9.0)
+  tsoft = next(line for line in text.splitlines() if line.startswith("| t-soft |"))
+  t_cells = [c.strip() for c in tsoft.strip("|").split("|")]
+  assert float(t_cells[6]) == pytest.approx(0.0) and t_cells[-1] == ""  # no p against itself
+  # Equal drops in every seed (std 0 for both methods): p is NaN and left blank, never 'nan'.
+  assert "nan" not in text

@@ -9,7 +9,14 @@ import numpy as np
 
 from experiments.config import EPISODES_FILE, SUMMARY_FILE, TASK_TABLE, method_spec
 from experiments.results.files import per_seed_curves, read_csv, read_provenance, study_dirs
-from experiments.results.stats import holm, mean_ci, scores_by_method, welch_p_value
+from experiments.results.stats import (
+  holm,
+  mean_ci,
+  scores_by_method,
+  smooth,
+  smoothing_window,
+  welch_p_value,
+)
 
 
 def provenance_line(out_dir: Path) -> str:
@@ -122,7 +129,8 @@ def write_collection_report(root: Path, reference: str = "t-soft") -> Path:
         f"| {method} | {len(raw[method])} | {mean:.2f} | ±{half:.2f} | {n_mean:.3f}"
         f" | ±{n_half:.3f} | {below} | {wins} | {p_text} | {holm_text} |"
       )
-    lines += ["", *_rate_table(rows), "", *_divergence_table(rows, reference), ""]
+    lines += ["", *_late_table(rows, reference), ""]
+    lines += [*_rate_table(rows), "", *_divergence_table(rows, reference), ""]
   path = root / SUMMARY_FILE
   path.write_text("\n".join(lines))
   return path
@@ -136,6 +144,47 @@ def _learning_steps(rows: list[dict]) -> str:
   episodes = len(rows) / len(agents)
   steps = sum(float(r["length"]) for r in rows) / len(agents)
   return f"{episodes:.0f} logged episodes, {steps:,.0f} steps in them (means over agents)"
+
+
+def _late_table(rows: list[dict], reference: str) -> list[str]:
+  """Late learning (the paper's claim b): each agent's peak learning return and how far it
+  fell from it by the end, per method; a method that overfits late drops more."""
+  window = smoothing_window(rows)
+  per_method = {}
+  for method, curves in per_seed_curves(rows, "return").items():
+    agents = []
+    for curve in (c for c in curves if len(c)):
+      smoothed = smooth(curve, window)
+      # The episode that ends the best window; a curve shorter than the window is its own.
+      last = int(np.argmax(smoothed)) + (len(curve) - len(smoothed))
+      final = float(np.mean(curve[-max(1, len(curve) // 10) :]))
+      agents.append((float(smoothed.max()), last, final))
+    per_method[method] = np.asarray(agents, float).reshape(-1, 3)
+  lines = [
+    f"Late learning: per agent, the peak of its learning curve (moving average of {window}",
+    "episodes; 'at' is the episode that ends the best window, median over agents), its final",
+    "return (the mean over its last 10% of episodes) and the drop (peak - final; mean over",
+    f"seeds with the 95% CI); p: Welch's t-test of the drops against {reference}'s.",
+    "",
+    "| method | peak | 95% CI | at | final | 95% CI | drop | 95% CI | p drop vs ref |",
+    "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+  ]
+  ref = per_method.get(reference)
+  for method, agents in per_method.items():
+    peak, at, final = agents.T
+    drop = peak - final
+    cells = []
+    for values in (peak, final, drop):
+      mean, half = mean_ci(values)
+      cells.append(f"{mean:.2f} | ±{half:.2f}")
+    p = float("nan")
+    if ref is not None and method != reference:
+      p = welch_p_value(drop, ref[:, 0] - ref[:, 2])
+    p_text = f"{p:.3g}" if np.isfinite(p) else ""
+    lines.append(
+      f"| {method} | {cells[0]} | {np.median(at):.0f} | {cells[1]} | {cells[2]} | {p_text} |"
+    )
+  return lines
 
 
 def _rate_table(rows: list[dict]) -> list[str]:
