@@ -137,6 +137,10 @@ def test_late_learning_table_measures_the_drop_from_each_agents_peak():
   assert float(cells[4]) == pytest.approx(1.75) and float(cells[6]) == pytest.approx(9.0)
   tsoft = next(line for line in text.splitlines() if line.startswith("| t-soft |"))
   t_cells = [c.strip() for c in tsoft.strip("|").split("|")]
-  assert float(t_cells[6]) == pytest.approx(0.0) and t_cells[-1] == ""  # no p against itself
+  assert float(t_cells[6]) == pytest.approx(0.0) and t_cells[-2:] == ["", ""]  # not itself
+  # The finals differ (0.75 + seed against 10 + seed): Welch's test of them.
+  assert float(cells[8]) == pytest.approx(
+    stats.ttest_ind([0.75, 1.75, 2.75], [10.0, 11.0, 12.0], equal_var=False).pvalue, rel=1e-2
+  )
   # Equal drops in every seed (std 0 for both methods): p is NaN and left blank, never 'nan'.
-  assert "nan" not in text
+  assert cells[9] == "" and "nan" not in text

@@ -164,10 +164,12 @@ def _late_table(rows: list[dict], reference: str) -> list[str]:
     f"Late learning: per agent, the peak of its learning curve (moving average of {window}",
     "episodes; 'at' is the episode that ends the best window, median over agents), its final",
     "return (the mean over its last 10% of episodes) and the drop (peak - final; mean over",
-    f"seeds with the 95% CI); p: Welch's t-test of the drops against {reference}'s.",
+    "seeds with the 95% CI); p: Welch's t-test of the finals and of the drops against",
+    f"{reference}'s.",
     "",
-    "| method | peak | 95% CI | at | final | 95% CI | drop | 95% CI | p drop vs ref |",
-    "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+    "| method | peak | 95% CI | at | final | 95% CI | drop | 95% CI | p final vs ref"
+    " | p drop vs ref |",
+    "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
   ]
   ref = per_method.get(reference)
   for method, agents in per_method.items():
@@ -177,10 +179,10 @@ def _late_table(rows: list[dict], reference: str) -> list[str]:
     for values in (peak, final, drop):
       mean, half = mean_ci(values)
       cells.append(f"{mean:.2f} | ±{half:.2f}")
-    p = float("nan")
+    p_values = [float("nan")] * 2
     if ref is not None and method != reference:
-      p = welch_p_value(drop, ref[:, 0] - ref[:, 2])
-    p_text = f"{p:.3g}" if np.isfinite(p) else ""
+      p_values = [welch_p_value(final, ref[:, 2]), welch_p_value(drop, ref[:, 0] - ref[:, 2])]
+    p_text = " | ".join(f"{p:.3g}" if np.isfinite(p) else "" for p in p_values)
     lines.append(
       f"| {method} | {cells[0]} | {np.median(at):.0f} | {cells[1]} | {cells[2]} | {p_text} |"
     )
