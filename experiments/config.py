@@ -49,6 +49,9 @@ class TaskSpec:
       reports' success counts (our threshold, stated with its reason in `TASK_TABLE`).
     episode_length: the time limit in steps (the paper: 1000; PyBullet's cart-pole is
       registered with 200).
+    optimum_score: where a task has a known global optimum, the return at or above which
+      an episode reached it (the reports count the agents that get there, the paper's
+      claim about DoublePendulum); None where it is not known.
   """
 
   name: str
@@ -58,6 +61,7 @@ class TaskSpec:
   in_paper: bool = True
   success_score: float | None = None
   episode_length: int = 1000
+  optimum_score: float | None = None
 
 
 TASK_TABLE: dict[str, TaskSpec] = {
@@ -67,9 +71,16 @@ TASK_TABLE: dict[str, TaskSpec] = {
     # (held: ~+890 per 1000 steps, hanging: ~-1000); double_pendulum 1000, balanced for about
     # a tenth of an episode (~9.3 per step alive); halfcheetah 500, a mean forward speed of
     # 0.5 m/s; ant 1000, more than standing (the alive bonus alone gives ~950).
+    # double_pendulum's optimum 9000: balanced upright for the whole 1000-step episode (the
+    # most measured is 9,360, ~9.36 per step; an episode that ends before step ~960 is below).
     TaskSpec("swingup", env="SwingUp", episodes=150, backend="mjx", success_score=500.0),
     TaskSpec(
-      "double_pendulum", env="DoublePendulum", episodes=2000, backend="mjx", success_score=1000.0
+      "double_pendulum",
+      env="DoublePendulum",
+      episodes=2000,
+      backend="mjx",
+      success_score=1000.0,
+      optimum_score=9000.0,
     ),
     TaskSpec(
       "halfcheetah", env="halfcheetah", episodes=1500, backend="spring", success_score=500.0

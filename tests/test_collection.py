@@ -144,3 +144,31 @@ def test_late_learning_table_measures_the_drop_from_each_agents_peak():
   )
   # Equal drops in every seed (std 0 for both methods): p is NaN and left blank, never 'nan'.
   assert cells[9] == "" and "nan" not in text
+
+
+def test_the_agents_at_double_pendulums_optimum_are_counted_in_test_and_learning(tmp_path):
+  scores = {
+    "hard": [9359.0, 9358.0, 700.0],
+    "soft": [900.0, 800.0, 700.0],
+    "t-soft": [9359.0, 1.0, 2.0],
+  }
+  fake_study(tmp_path / "double_pendulum", "double_pendulum", scores)
+  path = tmp_path / "double_pendulum" / "episodes.csv"
+  rows = results.read_csv(path)
+  for r in rows:  # soft's seed 1 balances in its learning episodes 2 and 4 (the first is 2)
+    if (r["method"], r["seed"], r["episode"]) in {("soft", "1", "2"), ("soft", "1", "4")}:
+      r["return"] = "9360"
+  with open(path, "w", newline="") as f:
+    writer = csv.DictWriter(f, fieldnames=results.EPISODE_COLUMNS)
+    writer.writeheader()
+    writer.writerows(rows)
+  assert cli.main(["report", str(tmp_path)]) == 0
+  text = (tmp_path / "summary.md").read_text()
+  assert "At the optimum (return ≥ 9000)" in text
+  p_hard = stats.fisher_exact([[2, 1], [1, 2]]).pvalue
+  assert f"| hard | 3 | 2 | 0 |  | {p_hard:.3g} |" in text
+  assert "| soft | 3 | 0 | 1 | 2 |" in text and "| t-soft | 3 | 1 | 0 |  |  |" in text
+  # Tasks without a known optimum get no such table.
+  fake_study(tmp_path / "ant", "ant")
+  assert cli.main(["report", str(tmp_path)]) == 0
+  assert (tmp_path / "summary.md").read_text().count("At the optimum") == 1

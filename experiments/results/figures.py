@@ -134,9 +134,11 @@ def write_collection_figures(root: Path) -> list[Path]:
     raise ValueError(f"{root} holds no finished study named after its task")
   rows = {p.name: read_csv(p / EPISODES_FILE) for p in dirs}
   n = len(dirs)
+  # A panel per task; one panel alone is widened so that the figure's title fits.
+  panel_width = max(4.2 * n, 7.0)
   paths = []
 
-  fig, axes = plt.subplots(1, n, figsize=(4.2 * n, 3.6), squeeze=False)
+  fig, axes = plt.subplots(1, n, figsize=(panel_width, 3.6), squeeze=False)
   for ax, path in zip(axes[0], dirs, strict=True):
     window = smoothing_window(rows[path.name])
     for method, curves in per_seed_curves(rows[path.name], "return").items():
@@ -162,7 +164,7 @@ def write_collection_figures(root: Path) -> list[Path]:
   ax.legend(ncols=len(methods), loc="upper center", bbox_to_anchor=(0.5, -0.1))
   paths.append(_save(fig, root / COLLECTION_FIGURE_FILES[1]))
 
-  fig, axes = plt.subplots(3, n, figsize=(4.2 * n, 9), squeeze=False, sharex="col")
+  fig, axes = plt.subplots(3, n, figsize=(panel_width, 9), squeeze=False, sharex="col")
   import tsoft_jax
 
   for c, path in enumerate(dirs):
@@ -182,7 +184,7 @@ def write_collection_figures(root: Path) -> list[Path]:
   fig.suptitle("Update rates tau_i of the targets (episode means; mean over seeds, 95% CI)")
   paths.append(_save(fig, root / COLLECTION_FIGURE_FILES[2]))
 
-  fig, axes = plt.subplots(1, n, figsize=(4.2 * n, 3.6), squeeze=False)
+  fig, axes = plt.subplots(1, n, figsize=(panel_width, 3.6), squeeze=False)
   for ax, path in zip(axes[0], dirs, strict=True):
     window = smoothing_window(rows[path.name])
     for method, curves in per_seed_curves(rows[path.name], "divergence").items():

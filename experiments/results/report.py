@@ -129,6 +129,8 @@ def write_collection_report(root: Path, reference: str = "t-soft") -> Path:
         f"| {method} | {len(raw[method])} | {mean:.2f} | ±{half:.2f} | {n_mean:.3f}"
         f" | ±{n_half:.3f} | {below} | {wins} | {p_text} | {holm_text} |"
       )
+    if task in TASK_TABLE and TASK_TABLE[task].optimum_score is not None:
+      lines += ["", *_optimum_table(path, rows, TASK_TABLE[task].optimum_score, reference)]
     lines += ["", *_late_table(rows, reference), ""]
     lines += [*_rate_table(rows), "", *_divergence_table(rows, reference), ""]
   path = root / SUMMARY_FILE
@@ -144,6 +146,39 @@ def _learning_steps(rows: list[dict]) -> str:
   episodes = len(rows) / len(agents)
   steps = sum(float(r["length"]) for r in rows) / len(agents)
   return f"{episodes:.0f} logged episodes, {steps:,.0f} steps in them (means over agents)"
+
+
+def _optimum_table(path: Path, rows: list[dict], optimum: float, reference: str) -> list[str]:
+  """The agents that reach the task's global optimum, in the test and while learning."""
+  from scipy import stats
+
+  _, raw, _ = scores_by_method(path)
+  learnt = defaultdict(dict)  # method -> seed -> first episode at the optimum (or None)
+  for r in sorted(rows, key=lambda r: int(r["episode"])):
+    seeds = learnt[r["method"]]
+    if seeds.get(r["seed"]) is None:
+      seeds[r["seed"]] = int(r["episode"]) if float(r["return"]) >= optimum else None
+  lines = [
+    f"At the optimum (return ≥ {optimum:g}): per method, the agents whose test score reaches",
+    "it, the agents with at least one learning episode at it (and the median episode of the",
+    f"first), and Fisher's exact test of the test counts against {reference}'s.",
+    "",
+    "| method | agents | test score at the optimum | a learning episode at it | first at"
+    f" | p vs {reference} |",
+    "|---|---:|---:|---:|---:|---:|",
+  ]
+  ref = raw.get(reference)
+  for method, scores in raw.items():
+    hits = int(np.sum(scores >= optimum))
+    firsts = [e for e in learnt[method].values() if e is not None]
+    first = f"{np.median(firsts):.0f}" if firsts else ""
+    p = ""
+    if ref is not None and method != reference:
+      ref_hits = int(np.sum(ref >= optimum))
+      table = [[hits, len(scores) - hits], [ref_hits, len(ref) - ref_hits]]
+      p = f"{stats.fisher_exact(table).pvalue:.3g}"
+    lines.append(f"| {method} | {len(scores)} | {hits} | {len(firsts)} | {first} | {p} |")
+  return lines
 
 
 def _late_table(rows: list[dict], reference: str) -> list[str]:
