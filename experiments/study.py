@@ -207,7 +207,12 @@ def _format_seconds(seconds: float) -> str:
 
 
 class Progress:
-  """A one-line progress bar: share of the budget done, episodes, agent-steps/s, times."""
+  """A one-line progress bar: share of the budget done, episodes, agent-steps/s, times.
+
+  The time remaining extrapolates the slowest agent's progress, since the study ends with it
+  (the mean share runs ahead when the agents' episodes lengthen at different times: at the
+  paper's DoublePendulum budget the mean's estimate said 5 minutes with 45 to go).
+  """
 
   def __init__(self, stream=sys.stderr, enabled: bool = True):
     self.stream = stream
@@ -216,15 +221,25 @@ class Progress:
     self.tty = hasattr(stream, "isatty") and stream.isatty()
 
   def update(
-    self, done: float, episodes: int, steps: int, start_done: float, start_steps: int
+    self,
+    done: float,
+    episodes: int,
+    steps: int,
+    start_done: float,
+    start_steps: int,
+    slowest: float | None = None,
+    start_slowest: float | None = None,
   ) -> None:
-    """`done`: the share of the study's budget done (0..1), now and at the start."""
+    """`done`: the mean share of the agents' budgets done (0..1), now and at the start;
+    `slowest`: the smallest agent's share, now and at the start (default: `done`'s)."""
     if not self.enabled:
       return
     elapsed = time.perf_counter() - self.start
     rate = (steps - start_steps) / elapsed if elapsed > 0 else 0.0
-    done_now = done - start_done
-    remaining = elapsed / done_now * (1.0 - done) if done_now > 0 else float("nan")
+    slowest = done if slowest is None else slowest
+    start_slowest = start_done if start_slowest is None else start_slowest
+    done_now = slowest - start_slowest
+    remaining = elapsed / done_now * (1.0 - slowest) if done_now > 0 else float("nan")
     width = 30
     filled = int(width * min(1.0, done))
     bar = "#" * filled + "-" * (width - filled)
@@ -306,11 +321,17 @@ def run_study(
     steps = np.asarray(c.steps)
     share = np.maximum(episodes / budget, np.minimum(steps, max_steps) / max_steps)
     finished = (episodes >= budget) | (steps >= max_steps)
-    return float(share.mean()), int(episodes.sum()), int(steps.sum()), bool(finished.all())
+    return (
+      float(share.mean()),
+      float(share.min()),
+      int(episodes.sum()),
+      int(steps.sum()),
+      bool(finished.all()),
+    )
 
-  share, episodes, steps, done = counts(carry)
+  share, slowest, episodes, steps, done = counts(carry)
   bar = Progress(enabled=progress)
-  start_share, start_steps = share, steps
+  start_share, start_slowest, start_steps = share, slowest, steps
   calls = 0
   try:
     while not done and chunks < max_total_chunks:
@@ -320,8 +341,8 @@ def run_study(
       chunks += 1
       calls += 1
       save_checkpoint(out_dir, carry, chunks)
-      share, episodes, steps, done = counts(carry)
-      bar.update(share, episodes, steps, start_share, start_steps)
+      share, slowest, episodes, steps, done = counts(carry)
+      bar.update(share, episodes, steps, start_share, start_steps, slowest, start_slowest)
   except KeyboardInterrupt:
     bar.close()
     print(

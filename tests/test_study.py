@@ -1,7 +1,9 @@
 """Running studies for real: resume, Ctrl-C, the CLI end to end, bad input."""
 
+import io
 import json
 import subprocess
+import time
 from pathlib import Path
 
 import numpy as np
@@ -279,3 +281,19 @@ def test_a_config_written_before_the_rule_fields_reads_as_the_mdrl_rule_it_ran()
   config = tiny_config()
   assert study.config_from_dict(study.config_to_dict(config)) == config
   assert config.agent.target_warm_start is True
+
+
+def test_progress_extrapolates_the_slowest_agent_not_the_mean():
+  stream = io.StringIO()
+  bar = study.Progress(stream=stream)
+  bar.start = time.perf_counter() - 100.0  # 100 s in
+  # The mean share is at 90% but the slowest agent at 50%: the study needs another 100 s,
+  # not the 11 s that the mean would say.
+  bar.update(
+    0.9, episodes=90, steps=9000, start_done=0.0, start_steps=0, slowest=0.5, start_slowest=0.0
+  )
+  line = stream.getvalue()
+  assert "90%" in line and "remaining 0:01:40" in line and "90 agent-steps/s" in line
+  # Without the slowest agent's share the mean's extrapolation is what it shows.
+  bar.update(0.5, episodes=50, steps=5000, start_done=0.0, start_steps=0)
+  assert "remaining 0:01:4" in stream.getvalue().splitlines()[-1]
