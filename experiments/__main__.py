@@ -145,6 +145,13 @@ def build_parser() -> argparse.ArgumentParser:
   )
   report.add_argument("dir", type=Path)
 
+  compare = sub.add_parser(
+    "compare", help="folders of studies side by side (e.g. two rules): scores, tau_i, divergence"
+  )
+  compare.add_argument("dirs", type=Path, nargs="+", help="2 to 4 folders of studies")
+  compare.add_argument("--labels", nargs="+", required=True, help="one per folder")
+  compare.add_argument("--out", type=Path, required=True, help="the PNG to write")
+
   rep = sub.add_parser("reproduce", help="the paper's study: 4 tasks x 4 methods, task by task")
   rep.add_argument("--out", type=Path, default=Path("runs/reproduce"))
   rep.add_argument("--budget-scale", type=_positive_float, default=1.0,
@@ -191,6 +198,13 @@ def main(argv: list[str] | None = None) -> int:
   # plot and report read the CSVs only: they import no physics engine.
   from experiments import results
 
+  if args.command == "compare":
+    try:
+      print(results.write_comparison_figure(args.dirs, args.labels, args.out))
+    except ValueError as error:
+      print(f"error: {error}", file=sys.stderr)
+      return 2
+    return 0
   if args.command in ("plot", "report"):
     if (args.dir / "scores.csv").exists():
       if args.command == "plot":

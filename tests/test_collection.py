@@ -172,3 +172,21 @@ def test_the_agents_at_double_pendulums_optimum_are_counted_in_test_and_learning
   fake_study(tmp_path / "ant", "ant")
   assert cli.main(["report", str(tmp_path)]) == 0
   assert (tmp_path / "summary.md").read_text().count("At the optimum") == 1
+
+
+def test_compare_draws_two_folders_side_by_side_on_the_tasks_they_share(tmp_path, capsys):
+  fake_study(tmp_path / "a" / "swingup", "swingup")
+  fake_study(tmp_path / "a" / "ant", "ant")
+  fake_study(tmp_path / "b" / "ant", "ant")
+  out = tmp_path / "compare.png"
+  argv = ["compare", str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(out)]
+  assert cli.main([*argv, "--labels", "code's eps", "paper's rule"]) == 0
+  data = out.read_bytes()
+  assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+  # One label per folder; folders with no task in common: a clear error, no traceback.
+  assert cli.main([*argv, "--labels", "only one"]) == 2
+  assert "one label each" in capsys.readouterr().err
+  fake_study(tmp_path / "c" / "halfcheetah", "halfcheetah")
+  argv[2] = str(tmp_path / "c")
+  assert cli.main([*argv, "--labels", "a", "c"]) == 2
+  assert "share no study" in capsys.readouterr().err

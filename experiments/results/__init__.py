@@ -27,6 +27,7 @@ from experiments.results.figures import (
   COLLECTION_FIGURE_FILES,
   METHOD_COLORS,
   write_collection_figures,
+  write_comparison_figure,
   write_figures,
 )
 from experiments.results.files import (
@@ -57,6 +58,7 @@ __all__ = [
   "welch_p_value",
   "write_collection_figures",
   "write_collection_report",
+  "write_comparison_figure",
   "write_csvs",
   "write_figures",
   "write_report",

@@ -196,3 +196,63 @@ def write_collection_figures(root: Path) -> list[Path]:
   fig.suptitle("Divergence of the targets from the online networks (episode means)")
   paths.append(_save(fig, root / COLLECTION_FIGURE_FILES[3]))
   return paths
+
+
+# Two (or more) folders of studies of the same tasks, e.g. one study under two rules.
+RUN_COLORS = ("tab:gray", "tab:red", "tab:purple", "tab:brown")
+
+
+def write_comparison_figure(roots: list[Path], labels: list[str], out: Path) -> Path:
+  """Folders of studies side by side, per task they share (one column each):
+
+  raw test scores per method (mean and 95% CI; one bar per folder), t-soft's value-target
+  tau_i (mean solid, max and min dashed) and the divergence of soft (dashed) and t-soft
+  (solid), one colour per folder. Raw scores, since normalised ones are per study.
+  """
+  import matplotlib
+
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt
+
+  if len(roots) != len(labels) or not 2 <= len(roots) <= len(RUN_COLORS):
+    raise ValueError(f"give 2 to {len(RUN_COLORS)} folders, one label each")
+  folders = [{p.name: p for p in task_dirs(Path(root))} for root in roots]
+  tasks = [t for t in folders[0] if all(t in f for f in folders[1:])]
+  if not tasks:
+    raise ValueError("the folders share no study named after its task")
+  n = len(tasks)
+  fig, axes = plt.subplots(3, n, figsize=(max(4.2 * n, 7.0), 10), squeeze=False)
+  for c, task in enumerate(tasks):
+    dirs = [f[task] for f in folders]
+    scores = [scores_by_method(d)[1] for d in dirs]
+    methods = list(dict.fromkeys(m for s in scores for m in s))
+    width = 0.8 / len(dirs)
+    ax = axes[0, c]
+    for j, (raw, label) in enumerate(zip(scores, labels, strict=True)):
+      x = np.arange(len(methods)) + (j - (len(dirs) - 1) / 2) * width
+      cis = [mean_ci(raw[m]) if m in raw else (np.nan, np.nan) for m in methods]
+      means, halves = (np.asarray(v) for v in zip(*cis, strict=True))
+      ax.bar(x, means, width, yerr=np.nan_to_num(halves), capsize=3, label=label,
+             color=RUN_COLORS[j], error_kw={"ecolor": "k"})  # fmt: skip
+    ax.set_xticks(np.arange(len(methods)), methods)
+    ax.set(title=f"{task}: test score", ylabel="raw test score" if c == 0 else None)
+    for j, (d, label) in enumerate(zip(dirs, labels, strict=True)):
+      rows = read_csv(d / EPISODES_FILE)
+      window = smoothing_window(rows)
+      for stat, style in (("mean", "-"), ("max", "--"), ("min", "--")):
+        curves = per_seed_curves(rows, f"value_rate_{stat}").get("t-soft")
+        if curves:
+          name = f"{label}: t-soft {stat}" if stat != "min" else None
+          _band(axes[1, c], curves, name, window, color=RUN_COLORS[j], style=style)
+      for method, style in (("soft", "--"), ("t-soft", "-")):
+        curves = per_seed_curves(rows, "divergence").get(method)
+        if curves:
+          _band(axes[2, c], curves, f"{label}: {method}", window, color=RUN_COLORS[j], style=style)
+    axes[1, c].set(title=f"{task}: t-soft's value-target tau_i", xlabel="episode")
+    axes[1, c].ticklabel_format(axis="y", useOffset=False)
+    axes[2, c].set(title=f"{task}: divergence", xlabel="episode")
+    axes[2, c].ticklabel_format(axis="y", style="sci", scilimits=(-2, 3))
+  for r in range(3):
+    axes[r, 0].legend(fontsize=7)
+  fig.suptitle(" vs ".join(labels) + " (mean over seeds, 95% CI; curves: moving averages)")
+  return _save(fig, Path(out))
