@@ -200,7 +200,8 @@ def _late_table(rows: list[dict], reference: str) -> list[str]:
     "episodes; 'at' is the episode that ends the best window, median over agents), its final",
     "return (the mean over its last 10% of episodes) and the drop (peak - final; mean over",
     "seeds with the 95% CI); p: Welch's t-test of the finals and of the drops against",
-    f"{reference}'s.",
+    f"{reference}'s. The peak of a noisy curve sits above its level, so every method drops",
+    "somewhat: what tells late overfitting is a drop larger than the other methods'.",
     "",
     "| method | peak | 95% CI | at | final | 95% CI | drop | 95% CI | p final vs ref"
     " | p drop vs ref |",
