@@ -98,6 +98,11 @@ def write_figures(out_dir: Path) -> list[Path]:
   return paths
 
 
+def _figure_width(columns: int) -> float:
+  """A panel per task; one panel alone is widened so that the figure's title fits."""
+  return max(4.2 * columns, 7.0)
+
+
 def _save(fig, path: Path) -> Path:
   fig.tight_layout()
   fig.savefig(path, dpi=110)
@@ -134,11 +139,9 @@ def write_collection_figures(root: Path) -> list[Path]:
     raise ValueError(f"{root} holds no finished study named after its task")
   rows = {p.name: read_csv(p / EPISODES_FILE) for p in dirs}
   n = len(dirs)
-  # A panel per task; one panel alone is widened so that the figure's title fits.
-  panel_width = max(4.2 * n, 7.0)
   paths = []
 
-  fig, axes = plt.subplots(1, n, figsize=(panel_width, 3.6), squeeze=False)
+  fig, axes = plt.subplots(1, n, figsize=(_figure_width(n), 3.6), squeeze=False)
   for ax, path in zip(axes[0], dirs, strict=True):
     window = smoothing_window(rows[path.name])
     for method, curves in per_seed_curves(rows[path.name], "return").items():
@@ -164,7 +167,7 @@ def write_collection_figures(root: Path) -> list[Path]:
   ax.legend(ncols=len(methods), loc="upper center", bbox_to_anchor=(0.5, -0.1))
   paths.append(_save(fig, root / COLLECTION_FIGURE_FILES[1]))
 
-  fig, axes = plt.subplots(3, n, figsize=(panel_width, 9), squeeze=False, sharex="col")
+  fig, axes = plt.subplots(3, n, figsize=(_figure_width(n), 9), squeeze=False, sharex="col")
   import tsoft_jax
 
   for c, path in enumerate(dirs):
@@ -184,7 +187,7 @@ def write_collection_figures(root: Path) -> list[Path]:
   fig.suptitle("Update rates tau_i of the targets (episode means; mean over seeds, 95% CI)")
   paths.append(_save(fig, root / COLLECTION_FIGURE_FILES[2]))
 
-  fig, axes = plt.subplots(1, n, figsize=(panel_width, 3.6), squeeze=False)
+  fig, axes = plt.subplots(1, n, figsize=(_figure_width(n), 3.6), squeeze=False)
   for ax, path in zip(axes[0], dirs, strict=True):
     window = smoothing_window(rows[path.name])
     for method, curves in per_seed_curves(rows[path.name], "divergence").items():
@@ -221,7 +224,7 @@ def write_comparison_figure(roots: list[Path], labels: list[str], out: Path) -> 
   if not tasks:
     raise ValueError("the folders share no study named after its task")
   n = len(tasks)
-  fig, axes = plt.subplots(3, n, figsize=(max(4.2 * n, 7.0), 10), squeeze=False)
+  fig, axes = plt.subplots(3, n, figsize=(_figure_width(n), 10), squeeze=False)
   for c, task in enumerate(tasks):
     dirs = [f[task] for f in folders]
     scores = [scores_by_method(d)[1] for d in dirs]
@@ -244,8 +247,9 @@ def write_comparison_figure(roots: list[Path], labels: list[str], out: Path) -> 
         if curves:
           name = f"{label}: t-soft {stat}" if stat != "min" else None
           _band(axes[1, c], curves, name, window, color=RUN_COLORS[j], style=style)
+      divergence = per_seed_curves(rows, "divergence")
       for method, style in (("soft", "--"), ("t-soft", "-")):
-        curves = per_seed_curves(rows, "divergence").get(method)
+        curves = divergence.get(method)
         if curves:
           _band(axes[2, c], curves, f"{label}: {method}", window, color=RUN_COLORS[j], style=style)
     axes[1, c].set(title=f"{task}: t-soft's value-target tau_i", xlabel="episode")

@@ -130,7 +130,7 @@ def write_collection_report(root: Path, reference: str = "t-soft") -> Path:
         f" | ±{n_half:.3f} | {below} | {wins} | {p_text} | {holm_text} |"
       )
     if task in TASK_TABLE and TASK_TABLE[task].optimum_score is not None:
-      lines += ["", *_optimum_table(path, rows, TASK_TABLE[task].optimum_score, reference)]
+      lines += ["", *_optimum_table(raw, rows, TASK_TABLE[task].optimum_score, reference)]
     lines += ["", *_late_table(rows, reference), ""]
     lines += [*_rate_table(rows), "", *_divergence_table(rows, reference), ""]
   path = root / SUMMARY_FILE
@@ -148,11 +148,13 @@ def _learning_steps(rows: list[dict]) -> str:
   return f"{episodes:.0f} logged episodes, {steps:,.0f} steps in them (means over agents)"
 
 
-def _optimum_table(path: Path, rows: list[dict], optimum: float, reference: str) -> list[str]:
-  """The agents that reach the task's global optimum, in the test and while learning."""
+def _optimum_table(
+  raw: dict[str, np.ndarray], rows: list[dict], optimum: float, reference: str
+) -> list[str]:
+  """The agents that reach the task's global optimum, in the test (`raw`: test scores per
+  method) and while learning (`rows`: episodes.csv)."""
   from scipy import stats
 
-  _, raw, _ = scores_by_method(path)
   learnt = defaultdict(dict)  # method -> seed -> first episode at the optimum (or None)
   for r in sorted(rows, key=lambda r: int(r["episode"])):
     seeds = learnt[r["method"]]
