@@ -43,6 +43,16 @@ def _positive_int(text: str) -> int:
   return value
 
 
+def _non_negative_int(text: str) -> int:
+  try:
+    value = int(text)
+  except ValueError:
+    raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
+  if value < 0:
+    raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {value}")
+  return value
+
+
 def _positive_float(text: str) -> float:
   try:
     value = float(text)
@@ -88,6 +98,9 @@ def _study_args(p: argparse.ArgumentParser) -> None:
 
   study, task, network, agent = StudyConfig(), TaskConfig(), NetworkConfig(), AgentConfig()
   p.add_argument("--seeds", type=_positive_int, default=study.seeds, help="trials per method")
+  p.add_argument("--first-seed", type=_non_negative_int, default=study.first_seed,
+                 help="the first trial's seed (a part of a longer study; join the parts with"
+                 " merge)")  # fmt: skip
   p.add_argument("--backend", choices=BACKENDS, default=None, help="default: the task's")
   p.add_argument("--episode-length", type=_positive_int, default=task.episode_length,
                  help="time limit in steps (default: the task's, 1000; cartpole 200)")  # fmt: skip
@@ -172,6 +185,7 @@ def _config(args, task: str, methods, episodes: int):
     agent=AgentConfig(policy_regularizer=args.policy_regularizer, **_rule_fields(args)),
     chunk_steps=args.chunk_steps,
     test_episodes=args.test_episodes,
+    first_seed=args.first_seed,
   )
 
 

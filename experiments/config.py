@@ -381,10 +381,13 @@ class StudyConfig:
     task: the environment and its episode budget.
     methods: names from `tsoft_jax.PRESETS` (none, hard, soft, t-soft), each optionally
       with overrides (`method_spec`: `soft[tau=0.1]`, `soft[object=value]`, ...).
-    seeds: trials per method; trial k is seeded with k.
+    seeds: trials per method; trial k is seeded with first_seed + k.
     network, agent, optimizer: the parts' settings (the paper's by default).
     chunk_steps: env steps per compiled chunk (the host checkpoints between chunks).
     test_episodes: episodes of the deterministic test policy per agent (the paper: 50).
+    first_seed: the first trial's seed. A study too long for one sitting runs as parts with
+      disjoint seeds (`--first-seed 0 --seeds 4`, then `--first-seed 4 ...`), each finished
+      on its own; `python -m experiments merge` joins them into the whole study.
   """
 
   task: TaskConfig = dataclasses.field(default_factory=TaskConfig)
@@ -395,6 +398,7 @@ class StudyConfig:
   optimizer: OptimizerConfig = dataclasses.field(default_factory=OptimizerConfig)
   chunk_steps: int = 5000
   test_episodes: int = 50
+  first_seed: int = 0
 
   def __post_init__(self):
     for name in self.methods:
@@ -406,6 +410,8 @@ class StudyConfig:
     for name in ("seeds", "chunk_steps", "test_episodes"):
       if int(getattr(self, name)) < 1:
         raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)}")
+    if int(self.first_seed) < 0:
+      raise ValueError(f"first_seed must be a non-negative integer, got {self.first_seed}")
     if self.task.episode_budget < 1:
       raise ValueError(f"episodes must be a positive integer, got {self.task.episode_budget}")
     if self.task.max_steps is not None and int(self.task.max_steps) < 1:
@@ -414,8 +420,9 @@ class StudyConfig:
 
   @property
   def grid(self) -> list[tuple[str, int]]:
-    """The agents, in order: (method, seed) for each method, seeds 0..seeds-1."""
-    return [(m, s) for m in self.methods for s in range(self.seeds)]
+    """The agents, in order: (method, seed) for each method, seeds first_seed.. (seeds of them)."""
+    seeds = range(self.first_seed, self.first_seed + self.seeds)
+    return [(m, s) for m in self.methods for s in seeds]
 
   def agent_inputs(self) -> tuple[jax.Array, AgentSpec]:
     """The traced per-agent inputs of `Trainer.init` / `run_chunk`: seeds and `AgentSpec`s.

@@ -66,6 +66,7 @@ def config_from_dict(data: dict) -> StudyConfig:
     optimizer=OptimizerConfig(**data["optimizer"]),
     chunk_steps=int(data["chunk_steps"]),
     test_episodes=int(data["test_episodes"]),
+    first_seed=int(data.get("first_seed", 0)),
   )
 
 

@@ -8,6 +8,7 @@ from experiments.config import (
   AgentConfig,
   NetworkConfig,
   OptimizerConfig,
+  StudyConfig,
   TaskConfig,
   target_rule,
   validate_agent_config,
@@ -59,3 +60,16 @@ def test_validation():
     validate_agent_config(AgentConfig(target_eps=-1e-8))
   with pytest.raises(AttributeError):
     AgentConfig().gamma = 0.5  # frozen
+
+
+def test_a_part_of_a_study_runs_its_own_seeds():
+  # A study split into parts (`--first-seed`): each part's agents are the whole study's with
+  # those seeds, in the same method-major order, so the parts merge into the whole.
+  whole = StudyConfig(methods=("hard", "soft"), seeds=5)
+  part = StudyConfig(methods=("hard", "soft"), seeds=2, first_seed=3)
+  assert part.grid == [("hard", 3), ("hard", 4), ("soft", 3), ("soft", 4)]
+  assert set(part.grid) <= set(whole.grid)
+  seeds, _ = part.agent_inputs()
+  assert seeds.tolist() == [3, 4, 3, 4]
+  with pytest.raises(ValueError, match="first_seed"):
+    StudyConfig(first_seed=-1)
