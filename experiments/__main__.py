@@ -4,6 +4,7 @@ python -m experiments run --task swingup --methods none,hard,soft,t-soft --seeds
 python -m experiments plot DIR
 python -m experiments report DIR
 python -m experiments reproduce --out DIR [--budget-scale 0.1] [--max-steps N]
+python -m experiments merge PART PART ... --out DIR   (parts: --first-seed A --seeds N runs)
 
 plot and report also take a folder of studies (reproduce's --out, one subfolder per study):
 they draw the paper's Figs. 4-7 over the subfolders named after their task, and report
@@ -165,6 +166,12 @@ def build_parser() -> argparse.ArgumentParser:
   compare.add_argument("--labels", nargs="+", required=True, help="one per folder")
   compare.add_argument("--out", type=Path, required=True, help="the PNG to write")
 
+  merge = sub.add_parser(
+    "merge", help="join finished parts of one study (disjoint seeds, --first-seed) into one"
+  )
+  merge.add_argument("parts", type=Path, nargs="+", help="the parts' folders")
+  merge.add_argument("--out", type=Path, required=True, help="the merged study's folder")
+
   rep = sub.add_parser("reproduce", help="the paper's study: 4 tasks x 4 methods, task by task")
   rep.add_argument("--out", type=Path, default=Path("runs/reproduce"))
   rep.add_argument("--budget-scale", type=_positive_float, default=1.0,
@@ -212,6 +219,15 @@ def main(argv: list[str] | None = None) -> int:
   # plot and report read the CSVs only: they import no physics engine.
   from experiments import results
 
+  if args.command == "merge":
+    try:
+      written = results.merge_studies(args.parts, args.out)
+    except ValueError as error:
+      print(f"error: {error}", file=sys.stderr)
+      return 2
+    for path in written:
+      print(path)
+    return 0
   if args.command == "compare":
     try:
       print(results.write_comparison_figure(args.dirs, args.labels, args.out))

@@ -298,7 +298,10 @@ def run_study(
   out_dir = Path(out_dir)
   resume = prepare_out_dir(config, out_dir)
   start = time.perf_counter()
-  trainer, sharding, init, run_chunk, evaluate = compiled_study(config)
+  # The seeds are traced inputs: the parts of a study (`first_seed`) share one program.
+  trainer, sharding, init, run_chunk, evaluate = compiled_study(
+    dataclasses.replace(config, first_seed=0)
+  )
   if progress:
     devices = len(sharding.mesh.devices.flat)
     print(

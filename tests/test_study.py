@@ -2,6 +2,7 @@
 
 import io
 import json
+import shutil
 import subprocess
 import time
 from pathlib import Path
@@ -170,6 +171,7 @@ def test_a_different_study_in_the_folder_is_refused_untouched(tmp_path, capsys):
     (["run", "--task", "hopper"], "invalid choice"),
     (["run", "--backend", "bullet"], "invalid choice"),
     (["run", "--seeds", "0"], "positive integer"),
+    (["run", "--first-seed", "-1"], "integer >= 0"),
     (["run", "--max-steps", "0"], "positive integer"),
     (["run", "--episodes", "-3"], "positive integer"),
     (["reproduce", "--budget-scale", "0"], "positive number"),
@@ -200,6 +202,62 @@ def test_cli_defaults_are_the_config_dataclasses_own(monkeypatch):
   assert cli.build_parser().parse_args(["run", "--target-eps", "0"]).target_eps == 0.0
   with pytest.raises(SystemExit):
     cli.build_parser().parse_args(["run", "--target-eps", "-1"])
+
+
+def test_a_study_run_in_parts_merges_into_the_whole_study(tmp_path, capsys):
+  # Seeds 0-1 at once, and as two parts (seed 1 first): the merge is the whole study.
+  whole, one, zero = tmp_path / "whole", tmp_path / "seed1", tmp_path / "seed0"
+  assert cli.main(["run", *TINY, "--out", str(whole)]) == 0
+  part = list(TINY)
+  part[part.index("--seeds") + 1] = "1"
+  for first, out in ((1, one), (0, zero)):
+    assert cli.main(["run", *part, "--first-seed", str(first), "--out", str(out)]) == 0
+  assert json.loads((one / "config.json").read_text())["agents"][0] == {
+    "method": "none",
+    "seed": 1,
+  }
+  merged = tmp_path / "merged"
+  assert cli.main(["merge", str(one), str(zero), "--out", str(merged)]) == 0
+  # Each agent depends on its own seed only: the same rows, in the whole study's order.
+  for name in ("episodes.csv", "scores.csv"):
+    assert read(merged / name) == read(whole / name), name
+  config = json.loads((merged / "config.json").read_text())
+  written = json.loads((whole / "config.json").read_text())
+  assert config["study"] == written["study"] and config["agents"] == written["agents"]
+  assert [p["seeds"] for p in config["parts"]] == ["seed 0", "seed 1"]
+  assert config["parts"][0]["source"] == written["source"]
+  summary = (merged / "summary.md").read_text()
+  assert "Code, by part: seed 0 commit " in summary and "; seed 1 commit " in summary
+  for name in ("learning_curves.png", "scores.png", "tau.png", "divergence.png"):
+    assert (merged / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+  capsys.readouterr()
+  # Refused, each with its reason: overlapping seeds, a gap, another study, one part only.
+  refusals = [
+    ([str(whole), str(one)], "overlap: both run seed 1"),
+    ([str(one), str(one)], "overlap: both run seed 1"),
+    ([str(zero), str(tmp_path / "none")], "not a finished study"),
+    ([str(one)], "at least two parts"),
+    ([str(merged), str(zero)], "itself a merge"),
+    ([str(zero), str(one), "--out", str(zero)], "one of the parts"),
+  ]
+  # A gap and another study: seed 1's part as if it ran seed 2, or other test episodes.
+  for name, change, message in (
+    ("seed2", {"first_seed": 2}, "no part runs seed 1"),
+    ("other", {"test_episodes": 3}, "another study than"),
+  ):
+    shutil.copytree(one, tmp_path / name)
+    path = tmp_path / name / "config.json"
+    edited = json.loads(path.read_text())
+    edited["study"] |= change
+    path.write_text(json.dumps(edited))
+    refusals.append(([str(zero), str(tmp_path / name)], message))
+  capsys.readouterr()
+  for argv, message in refusals:
+    if "--out" not in argv:
+      argv = [*argv, "--out", str(tmp_path / "refused")]
+    assert cli.main(["merge", *argv]) == 2, argv
+    assert message in capsys.readouterr().err, argv
+  assert not (tmp_path / "refused").exists()
 
 
 def test_plot_and_report_need_a_finished_study(tmp_path, capsys):

@@ -14,6 +14,7 @@ Files in a study's output folder:
 A folder of studies (one subfolder each, `reproduce`'s output) gets a combined summary.md
 (`write_collection_report`: scores, Welch's t-tests, tau_i and divergence tables) and the
 paper's Figs. 4-7 over the subfolders named after their task (`write_collection_figures`).
+`merge_studies` joins the finished parts of one study run on disjoint seeds.
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ from experiments.results.files import (
   task_dirs,
   write_csvs,
 )
+from experiments.results.merge import merge_studies
 from experiments.results.report import provenance_line, write_collection_report, write_report
 from experiments.results.stats import mean_ci, scores_by_method, smoothing_window, welch_p_value
 
@@ -47,6 +49,7 @@ __all__ = [
   "EPISODE_COLUMNS",
   "METHOD_COLORS",
   "mean_ci",
+  "merge_studies",
   "per_seed_curves",
   "provenance_line",
   "read_csv",

@@ -61,13 +61,22 @@ def read_provenance(out_dir: Path) -> dict | None:
   """What a study's config.json says about the code that ran it, or None without one.
 
   Returns:
-    {"git_commit", "git_dirty", "tsoft_jax"}; a folder written before v0.3 recorded no
-    commit (None) and its tsoft_jax version from installed metadata (possibly stale).
+    {"git_commit", "git_dirty", "tsoft_jax", "parts"}; a folder written before v0.3
+    recorded no commit (None) and its tsoft_jax version from installed metadata (possibly
+    stale). "parts" is None but for a merged study (`experiments.results.merge`), which has
+    no commit of its own: then one such dict per part, with its "seeds" ("seeds 0-3").
   """
   path = Path(out_dir) / CONFIG_FILE
   if not path.exists():
     return None
   written = json.loads(path.read_text())
+  found = _code_of(written)
+  parts = written.get("parts")
+  found["parts"] = None if parts is None else [{"seeds": p["seeds"], **_code_of(p)} for p in parts]
+  return found
+
+
+def _code_of(written: dict) -> dict:
   source = written.get("source", {})
   return {
     "git_commit": source.get("git_commit"),

@@ -20,16 +20,25 @@ from experiments.results.stats import (
 
 
 def provenance_line(out_dir: Path) -> str:
-  """'Code: commit C (no uncommitted changes), tsoft_jax V.' from the study's config.json."""
+  """'Code: commit C (no uncommitted changes), tsoft_jax V.' from the study's config.json.
+
+  A merged study names each part's code: 'Code, by part: seeds 0-3 commit C (...), ...'.
+  """
   found = read_provenance(out_dir)
   if found is None:
     return "Code: not recorded (no config.json)."
+  if found["parts"] is not None:
+    return "Code, by part: " + "; ".join(f"{p['seeds']} {_code(p)}" for p in found["parts"]) + "."
+  return f"Code: {_code(found)}."
+
+
+def _code(found: dict) -> str:
   if found["git_commit"] is None:
     commit = "commit not recorded (written before v0.3, or run outside a git checkout)"
   else:
     state = {True: "with uncommitted changes", False: "no uncommitted changes"}
     commit = f"commit {found['git_commit']} ({state.get(found['git_dirty'], 'tree state unknown')})"
-  return f"Code: {commit}, tsoft_jax {found['tsoft_jax']}."
+  return f"{commit}, tsoft_jax {found['tsoft_jax']}"
 
 
 def write_report(out_dir: Path) -> Path:
