@@ -205,52 +205,58 @@ def test_cli_defaults_are_the_config_dataclasses_own(monkeypatch):
 
 
 def test_a_study_run_in_parts_merges_into_the_whole_study(tmp_path, capsys):
-  # Seeds 0-1 at once, and as two parts (seed 1 first): the merge is the whole study.
-  whole, one, zero = tmp_path / "whole", tmp_path / "seed1", tmp_path / "seed0"
-  assert cli.main(["run", *TINY, "--out", str(whole)]) == 0
-  part = list(TINY)
-  part[part.index("--seeds") + 1] = "1"
-  for first, out in ((1, one), (0, zero)):
-    assert cli.main(["run", *part, "--first-seed", str(first), "--out", str(out)]) == 0
-  assert json.loads((one / "config.json").read_text())["agents"][0] == {
-    "method": "none",
-    "seed": 1,
-  }
+  # Seeds 0-1 (the tiny study), 1-2 and 2-3: one compiled program for all three (the seeds
+  # are traced), and each agent's rows depend on its seed alone, not on its batch-mates.
+  whole, shifted, later = tmp_path / "seeds0-1", tmp_path / "seeds1-2", tmp_path / "seeds2-3"
+  compiles = study.compiled_study.cache_info().misses
+  for first, out in ((0, whole), (1, shifted), (2, later)):
+    assert cli.main(["run", *TINY, "--first-seed", str(first), "--out", str(out)]) == 0
+  assert (
+    study.compiled_study.cache_info().misses - compiles <= 1
+  )  # 0 if an earlier test compiled it
+  rows = {out: results.read_csv(out / "episodes.csv") for out in (whole, shifted, later)}
+  seed = lambda out, s: [r for r in rows[out] if r["seed"] == str(s)]
+  assert seed(shifted, 1) == seed(whole, 1) and seed(shifted, 2) == seed(later, 2)
+  assert seed(whole, 0) != seed(whole, 1)
   merged = tmp_path / "merged"
-  assert cli.main(["merge", str(one), str(zero), "--out", str(merged)]) == 0
-  # Each agent depends on its own seed only: the same rows, in the whole study's order.
-  for name in ("episodes.csv", "scores.csv"):
-    assert read(merged / name) == read(whole / name), name
+  assert cli.main(["merge", str(later), str(whole), "--out", str(merged)]) == 0
+  # The whole study's agent order (method-major), the parts' values as written.
   config = json.loads((merged / "config.json").read_text())
-  written = json.loads((whole / "config.json").read_text())
-  assert config["study"] == written["study"] and config["agents"] == written["agents"]
-  assert [p["seeds"] for p in config["parts"]] == ["seed 0", "seed 1"]
-  assert config["parts"][0]["source"] == written["source"]
+  assert (config["study"]["first_seed"], config["study"]["seeds"]) == (0, 4)
+  order = [(a["method"], a["seed"]) for a in config["agents"]]
+  assert order == [(m, s) for m in ("none", "t-soft") for s in range(4)]
+  scores = results.read_csv(merged / "scores.csv")
+  assert [(r["method"], int(r["seed"])) for r in scores] == order
+  by_agent = {(r["method"], r["seed"], r["episode"]): r for r in rows[whole] + rows[later]}
+  assert results.read_csv(merged / "episodes.csv") == [
+    by_agent[m, str(s), str(e)] for m, s in order for e in range(2)
+  ]
+  assert [p["seeds"] for p in config["parts"]] == ["seeds 0-1", "seeds 2-3"]
+  assert config["parts"][0]["source"] == json.loads((whole / "config.json").read_text())["source"]
   summary = (merged / "summary.md").read_text()
-  assert "Code, by part: seed 0 commit " in summary and "; seed 1 commit " in summary
+  assert "Code, by part: seeds 0-1 commit " in summary and "; seeds 2-3 commit " in summary
   for name in ("learning_curves.png", "scores.png", "tau.png", "divergence.png"):
     assert (merged / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
-  capsys.readouterr()
-  # Refused, each with its reason: overlapping seeds, a gap, another study, one part only.
+  # Refused, each with its reason.
   refusals = [
-    ([str(whole), str(one)], "overlap: both run seed 1"),
-    ([str(one), str(one)], "overlap: both run seed 1"),
-    ([str(zero), str(tmp_path / "none")], "not a finished study"),
-    ([str(one)], "at least two parts"),
-    ([str(merged), str(zero)], "itself a merge"),
-    ([str(zero), str(one), "--out", str(zero)], "one of the parts"),
+    ([str(whole), str(shifted)], "overlap: both run seed 1"),
+    ([str(whole), str(whole)], "overlap: both run seed 0"),
+    ([str(whole), str(tmp_path / "none")], "not a finished study"),
+    ([str(whole)], "at least two parts"),
+    ([str(merged), str(whole)], "itself a merge"),
+    ([str(whole), str(later), "--out", str(whole)], "one of the parts"),
   ]
-  # A gap and another study: seed 1's part as if it ran seed 2, or other test episodes.
+  # A gap and another study: seeds 2-3 as if they were 3-4, or with other test episodes.
   for name, change, message in (
-    ("seed2", {"first_seed": 2}, "no part runs seed 1"),
+    ("gap", {"first_seed": 3}, "no part runs seed 2"),
     ("other", {"test_episodes": 3}, "another study than"),
   ):
-    shutil.copytree(one, tmp_path / name)
+    shutil.copytree(later, tmp_path / name)
     path = tmp_path / name / "config.json"
     edited = json.loads(path.read_text())
     edited["study"] |= change
     path.write_text(json.dumps(edited))
-    refusals.append(([str(zero), str(tmp_path / name)], message))
+    refusals.append(([str(whole), str(tmp_path / name)], message))
   capsys.readouterr()
   for argv, message in refusals:
     if "--out" not in argv:
