@@ -28,8 +28,42 @@ def sample(key: jax.Array, dist: StudentTParams) -> jax.Array:
   key_normal, key_gamma = jax.random.split(key)
   x = jax.random.normal(key_normal, dist.loc.shape, dist.loc.dtype)
   # chi2(nu) = 2 Gamma(nu / 2).
-  z = 2.0 * jax.random.gamma(key_gamma, dist.df / 2.0, dtype=dist.loc.dtype)
+  z = 2.0 * standard_gamma(key_gamma, (dist.df / 2.0).astype(dist.loc.dtype))
   return dist.loc + dist.scale * x / jnp.sqrt(z / dist.df)[..., None]
+
+
+def standard_gamma(key: jax.Array, alpha: jax.Array) -> jax.Array:
+  """Gamma(alpha, 1) draws of alpha's shape, each in a rejection loop of its own.
+
+  `jax.random.gamma` lowers a batch of draws (an array alpha, or any call under `vmap`) as
+  one vectorised Marsaglia-Tsang loop, and on XLA:CPU (jax 0.10.2) that loop can run
+  forever: it stopped Ant's 1,500-episode study at agent step 751,882, and three of that
+  step's (key, alpha) pairs reproduce it (`docs/repro/gamma_vmap_hang.py`). Here every draw
+  runs the unbatched loop (`lax.map`, also under `vmap`). For a scalar alpha the draw is
+  `jax.random.gamma(key, alpha)`'s, bit for bit, batched or not; for an array alpha the key
+  is split into one key per element first (other values than `jax.random.gamma`'s, from the
+  same distribution).
+  """
+  alpha = jnp.asarray(alpha)
+  if alpha.ndim == 0:
+    return _scalar_gamma(key, alpha)
+  keys = jax.random.split(key, alpha.size)
+  return jax.lax.map(lambda ka: _scalar_gamma(*ka), (keys, alpha.reshape(-1))).reshape(alpha.shape)
+
+
+@jax.custom_batching.custom_vmap
+def _scalar_gamma(key: jax.Array, alpha: jax.Array) -> jax.Array:
+  return jax.random.gamma(key, alpha)
+
+
+@_scalar_gamma.def_vmap
+def _scalar_gamma_vmap(axis_size, in_batched, key, alpha):
+  key_batched, alpha_batched = in_batched
+  if not key_batched:
+    key = jnp.broadcast_to(key, (axis_size, *jnp.shape(key)))
+  if not alpha_batched:
+    alpha = jnp.broadcast_to(alpha, (axis_size, *jnp.shape(alpha)))
+  return jax.lax.map(lambda ka: _scalar_gamma(*ka), (key, alpha)), True
 
 
 def log_prob(dist: StudentTParams, action: jax.Array) -> jax.Array:

@@ -1,5 +1,9 @@
 """The diagonal Student-t policy against scipy and theory."""
 
+import subprocess
+import sys
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -7,6 +11,9 @@ import pytest
 from scipy import stats
 
 from experiments import distributions as D
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "docs" / "repro"))
+from gamma_vmap_hang import ALPHA, KEYS
 
 
 def make(loc, scale, df):
@@ -69,3 +76,36 @@ def test_env_action_map():
   assert bool(jnp.all((mapped >= -1) & (mapped <= 1)))
   np.testing.assert_allclose(mapped, jnp.tanh(a / 2), atol=1e-6)
   np.testing.assert_allclose(D.to_env_action(jnp.zeros(1), jnp.array([2.0]), jnp.array([4.0])), 3.0)
+
+
+def test_gamma_draws_end_where_jax_random_gammas_batched_loop_does_not():
+  # Three (key, alpha) pairs of Ant's study on which `vmap(jax.random.gamma)` never returns
+  # (XLA:CPU, jax 0.10.2; docs/repro/gamma_vmap_hang.py). In a subprocess with a time limit,
+  # so that a regression fails instead of hanging the suite.
+  code = (
+    "import sys; sys.path.insert(0, 'docs/repro'); import jax, jax.numpy as jnp, numpy as np;"
+    "from gamma_vmap_hang import KEYS, ALPHA; from experiments.distributions import standard_gamma;"
+    "k, a = jnp.asarray(KEYS, jnp.uint32), jnp.asarray(ALPHA, jnp.float32);"
+    "print(np.asarray(jax.jit(jax.vmap(standard_gamma))(k, a)).tolist())"
+  )
+  root = Path(__file__).resolve().parent.parent
+  done = subprocess.run(
+    [sys.executable, "-c", code], cwd=root, capture_output=True, text=True, timeout=120
+  )
+  assert done.returncode == 0, done.stderr
+  # The same draws as jax.random.gamma's, lane by lane (where it returns).
+  expected = [
+    float(jax.random.gamma(jnp.asarray(k, jnp.uint32), a)) for k, a in zip(KEYS, ALPHA, strict=True)
+  ]
+  np.testing.assert_array_equal(eval(done.stdout.strip().splitlines()[-1]), np.float32(expected))
+
+
+def test_gamma_draws_are_jax_random_gammas_under_nested_vmap():
+  keys = jax.random.split(jax.random.PRNGKey(0), 6).reshape(2, 3, 2)
+  alpha = jnp.linspace(0.3, 20.0, 6).reshape(2, 3)
+  got = jax.jit(jax.vmap(jax.vmap(D.standard_gamma)))(keys, alpha)
+  want = [[jax.random.gamma(keys[i, j], alpha[i, j]) for j in range(3)] for i in range(2)]
+  np.testing.assert_array_equal(got, np.asarray(want))
+  # One key for an array of alphas: one draw per element, positive, of the right shape.
+  draws = D.standard_gamma(jax.random.PRNGKey(1), alpha)
+  assert draws.shape == (2, 3) and bool(jnp.all(draws > 0))
