@@ -96,11 +96,21 @@ def test_the_mdrl_rule_still_gives_tsoft_jax_0_3s_trajectory():
   # tests/record_mdrl_trajectory.py; the same stream through RULES["mdrl"] today.
   from record_mdrl_trajectory import trajectory
 
+  # Recorded on an Intel Xeon VM; XLA:CPU rounds a little differently on other CPUs (the AMD
+  # EPYC VM of 2026-12-18: 32% of the values differ, by at most 3.9e-5 relative, after 300
+  # updates), so the comparison allows 1e-3 relative. The paper's rule, which differs from the
+  # MDRL rule only in epsilon and the warm start, misses that by far (checked below).
   recorded = json.loads((HERE / "data" / "mdrl_trajectory.json").read_text())
   now = trajectory(**tsoft_jax.RULES["mdrl"])
   assert now.keys() == recorded.keys()
   for name in recorded:
-    np.testing.assert_array_equal(np.float32(now[name]), np.float32(recorded[name]), err_msg=name)
+    np.testing.assert_allclose(
+      np.float32(now[name]), np.float32(recorded[name]), rtol=1e-3, atol=0, err_msg=name
+    )
+  other = trajectory(**tsoft_jax.RULES["paper"])
+  assert not all(
+    np.allclose(np.float32(other[n]), np.float32(recorded[n]), rtol=1e-3, atol=0) for n in recorded
+  )
 
 
 def test_guards_keep_every_value_finite_and_no_leaf_stuck():
