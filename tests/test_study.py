@@ -303,7 +303,7 @@ def test_checkpoints_of_mjx_states_round_trip(tmp_path):
   config = cli._config(args, args.task, args.methods, args.episodes)
   trainer = make_train(config)
   seeds, methods = config.agent_inputs()
-  carry = trainer.init(seeds, methods)
+  carry = jax.jit(trainer.init)(seeds, methods)
   study.save_checkpoint(tmp_path, carry, 3)
   fresh_template = jax.eval_shape(make_train(config).init, seeds, methods)
   restored, chunks = study.load_checkpoint(tmp_path, fresh_template)

@@ -30,15 +30,26 @@ def cartpole_trainer():
 
 
 def test_grid_equals_separate_per_agent_runs():
+  # Each agent run apart from the others: a batch holding only copies of it, so no other
+  # agent can reach its numbers, and every copy (at every position of the batch) must equal
+  # the agent's row of the grid. The batch keeps the grid's size, so the program compiled
+  # once for the file serves (a batch of one would compile another: ~30 s of the suite).
   config, _trainer, init, run_chunk = cartpole_trainer()
   seeds, methods = config.agent_inputs()
   grid = run_chunk(init(seeds, methods), methods)
-  for i in range(len(config.grid)):
-    one = lambda x, i=i: x[i : i + 1]
-    single = run_chunk(
-      init(seeds[i : i + 1], jax.tree.map(one, methods)), jax.tree.map(one, methods)
+  n = len(config.grid)
+  for i in range(n):
+    copies = lambda x, i=i: jnp.repeat(x[i : i + 1], n, axis=0)
+    alone = run_chunk(
+      init(copies(seeds), jax.tree.map(copies, methods)), jax.tree.map(copies, methods)
     )
-    chex.assert_trees_all_close(jax.tree.map(one, grid), single, rtol=1e-4, atol=1e-5)
+    for j in range(n):
+      chex.assert_trees_all_close(
+        jax.tree.map(lambda x, i=i: x[i], grid),
+        jax.tree.map(lambda x, j=j: x[j], alone),
+        rtol=1e-4,
+        atol=1e-5,
+      )
   # Trial k is seeded with k: the same seed gives the same initial networks for every method.
   carry = init(seeds, methods)
   chex.assert_trees_all_equal(
