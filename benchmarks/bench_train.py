@@ -17,6 +17,8 @@ and where one step's time goes (each part alone, one device).
   python benchmarks/bench_train.py --scaling 8,40,160,640   # cost against the agent count
   python benchmarks/bench_train.py --grid                   # the paper's full grid, per task
   python benchmarks/bench_train.py --packed-state           # learning passes: pytree vs packed
+  python benchmarks/bench_train.py --gamma --seeds 4        # the policy's chi-square draw:
+                                                            # standard_gamma vs jax.random.gamma
 
 Before JAX starts it sets the CPU flags the CLI sets (experiments/xla_flags.py), with
 `--cpu-devices` (default: the number of cores) XLA's host device count; a flag that
@@ -270,6 +272,46 @@ def study(task: str, backend: str | None, seeds: int) -> StudyConfig:
   return StudyConfig(task=TaskConfig(task, backend, episodes=10_000), seeds=seeds)
 
 
+def main_gamma(args) -> None:
+  """Training with the policy's chi-square draw as `distributions.standard_gamma` (one loop
+  per draw, the default since the vmap hang) against `jax.random.gamma`'s batched loop.
+
+  The paper-budget Ant part's agents (hard, soft, t-soft x `--seeds`), sharded over all
+  devices, the two programs timed in turn so that the machine's noise falls on both.
+  """
+  from experiments import distributions
+
+  config = dataclasses.replace(
+    study(args.task, args.backend, args.seeds), methods=("hard", "soft", "t-soft")
+  )
+  fixed = time_training(config, args.steps)
+  lowered = distributions.standard_gamma
+  distributions.standard_gamma = jax.random.gamma  # traced into the second program only
+  try:
+    batched = time_training(config, args.steps)
+  finally:
+    distributions.standard_gamma = lowered
+  # Interleaved repetitions (time_training's own medians ran one program after the other).
+  times = {"standard_gamma": [], "jax.random.gamma": []}
+  runs = {"standard_gamma": fixed, "jax.random.gamma": batched}
+  for _ in range(5):
+    for name, run in runs.items():
+      seconds, run["carry"] = timed_chunk(run["compiled"], run["carry"], run["specs"], 1)
+      times[name].append(seconds)
+  n_agents = len(fixed["config"].grid)
+  rates = {k: n_agents * args.steps / float(np.median(v)) for k, v in times.items()}
+  print(header())
+  print(
+    f"task {fixed['config'].task.task}, {n_agents} agents (hard, soft, t-soft x {args.seeds}),"
+    f" {args.steps}-step chunks, agents over {fixed['devices']} devices"
+  )
+  print("| chi-square draw | agent-steps/s (median of 5, interleaved) | compile |\n|---|---:|---:|")
+  for name, run in runs.items():
+    print(f"| {name} | {rates[name]:,.0f} | {run['compile_s']:.1f} s |")
+  ratio = rates["standard_gamma"] / rates["jax.random.gamma"]
+  print(f"| standard_gamma / jax.random.gamma | {ratio:.3f} | |")
+
+
 def main_report(args) -> None:
   """Ant (or --task) at one batch: the goals' table, the breakdown, optionally a profile."""
   config = study(args.task, args.backend, args.seeds)
@@ -484,6 +526,11 @@ def main() -> None:
     help="the learning passes over pytree leaves against a packed buffer",
   )
   parser.add_argument(
+    "--gamma",
+    action="store_true",
+    help="the chi-square draw: standard_gamma against jax.random.gamma's batched loop",
+  )
+  parser.add_argument(
     "--profile", action="store_true",
     help="also trace one chunk with jax.profiler and print the ops that take the most time",
   )  # fmt: skip
@@ -499,6 +546,8 @@ def main() -> None:
     main_grid(args)
   elif args.packed_state:
     main_packed_state(args)
+  elif args.gamma:
+    main_gamma(args)
   else:
     main_report(args)
 
