@@ -300,14 +300,15 @@ class LeafSpec:
   st.integers(0, 2**31 - 1),
 )
 def test_property_packed_matches_pytree(specs, width, seed):
-  key = jax.random.PRNGKey(seed)
+  # NumPy draws the values: jax.random would compile a sampler for every new leaf shape.
+  rng = np.random.default_rng(seed)
+  normal = lambda shape: jnp.asarray(rng.standard_normal(shape, np.float32))
   target = {
-    f"leaf_{i}": None if spec is None else jax.random.normal(jax.random.fold_in(key, i), spec.shape)
-    for i, spec in enumerate(specs)
+    f"leaf_{i}": None if spec is None else normal(spec.shape) for i, spec in enumerate(specs)
   }
   packed = tsoft_jax.pack(target, width=width)
   chex.assert_trees_all_equal(packed.unpack(), target)
-  online = drift(target, jax.random.fold_in(key, 99))
+  online = jax.tree.map(lambda x: x + 0.1 * normal(x.shape), target)
   state = tsoft_jax.init_tsoft_state(target, 0.5)
   new_target, new_state = tsoft_jax.tsoft_incremental_update(online, target, state, 0.5, 1.0)
   new_packed, new_packed_state = tsoft_jax.tsoft_incremental_update(

@@ -48,14 +48,14 @@ def tree_pairs(draw):
   seed = draw(st.integers(0, 2**16))
   scale = draw(st.sampled_from([1e-3, 1.0, 10.0]))
   specs, treedef = jax.tree.flatten(spec)
-  keys = jax.random.split(jax.random.PRNGKey(seed), 2 * len(specs))
+  # NumPy draws the values: jax.random would compile a sampler for every new leaf shape.
+  rng = np.random.default_rng(seed)
   online, target = [], []
-  for i, leaf in enumerate(specs):
-    shape, dtype = leaf.shape, leaf.dtype
-    target.append(jax.random.normal(keys[2 * i], shape).astype(dtype))
-    online.append(
-      target[-1].astype(jnp.float32) + scale * jax.random.normal(keys[2 * i + 1], shape)
-    )
+  for leaf in specs:
+    phi = jnp.asarray(rng.standard_normal(leaf.shape, np.float32)).astype(leaf.dtype)
+    noise = scale * rng.standard_normal(leaf.shape, np.float32)
+    target.append(phi)
+    online.append(jnp.asarray(np.asarray(phi, np.float32) + noise))
   return jax.tree.unflatten(treedef, online), jax.tree.unflatten(treedef, target)
 
 
