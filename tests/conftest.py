@@ -48,8 +48,8 @@ def pytest_xdist_auto_num_workers(config):
   """`-n auto` (pyproject's addopts): one worker per core, at most four.
 
   Most of the suite's time is XLA compiling, which leaves a core idle part of the time: on a
-  2-core VM two workers ran the suite in 846 s and 966 s against 1,038 s in one process
-  (2026-12-18).
+  2-core VM two workers ran the suite in 735 to 966 s against 1,038 s in one process
+  (2026-12-18; the VM's runs vary).
   Each worker holds its own compiled programs (a few GiB), hence the cap; `-n 0` runs the
   suite in one process. `--dist loadfile` keeps a file's tests on one worker, so the programs
   a file compiles once (`functools.cache`) serve all its tests.
