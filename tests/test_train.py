@@ -43,13 +43,8 @@ def test_grid_equals_separate_per_agent_runs():
     alone = run_chunk(
       init(copies(seeds), jax.tree.map(copies, methods)), jax.tree.map(copies, methods)
     )
-    for j in range(n):
-      chex.assert_trees_all_close(
-        jax.tree.map(lambda x, i=i: x[i], grid),
-        jax.tree.map(lambda x, j=j: x[j], alone),
-        rtol=1e-4,
-        atol=1e-5,
-      )
+    row_in_every_slot = jax.tree.map(lambda x, i=i: jnp.broadcast_to(x[i], x.shape), grid)
+    chex.assert_trees_all_close(row_in_every_slot, alone, rtol=1e-4, atol=1e-5)
   # Trial k is seeded with k: the same seed gives the same initial networks for every method.
   carry = init(seeds, methods)
   chex.assert_trees_all_equal(
