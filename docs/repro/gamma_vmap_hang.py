@@ -19,9 +19,9 @@ Narrowed down (2026-12-18, later): it is XLA:CPU's code generation, not the algo
   `map` mode's values (8.309124, 4.7475967, 5.6690044).
 - `capped` runs a copy of the rejection loop (same keys, same draws, without the inner v > 0
   loop) whose predicate also requires `i < 2`: its batched form cannot iterate more than twice,
-  yet it never returns for the lanes 0,0,0 or 0,1,2 (0,0,0,0,0 and 0,1,2,0,1,2 too), while
-  0 / 0,1 / 0,2 / 1,2 / 1,1,1 / 0,1,2,0 return [2 ...] or [1 ...] at once; `lax.map` of it
-  gives [2, 1, 1]. So batches of 3, 5 and 6 lanes with a lane that needs a second iteration
+  yet it never returns for the lanes 0,0,0 / 0,1,2 / 1,2,0 / 0,1,1 / 0,0,0,0,0 / 0,1,2,0,1,2,
+  while 0 / 0,1 / 0,2 / 1,2 / 1,1,1 / 0,1,2,0 return at once, with `lax.map`'s counts (for
+  0,1,2: [2, 1, 1]). So batches of 3, 5 and 6 lanes with a lane that needs a second iteration
   hang; batches of 1, 2 and 4 do not. A plain counting loop with the same trip counts
   ([2, 1, 1] under `vmap`) returns: the hang needs the loop's body (threefry, normal, log).
 """
