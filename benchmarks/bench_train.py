@@ -285,12 +285,12 @@ def main_gamma(args) -> None:
     study(args.task, args.backend, args.seeds), methods=("hard", "soft", "t-soft")
   )
   fixed = time_training(config, args.steps)
-  lowered = distributions.standard_gamma
+  original = distributions.standard_gamma
   distributions.standard_gamma = jax.random.gamma  # traced into the second program only
   try:
     batched = time_training(config, args.steps)
   finally:
-    distributions.standard_gamma = lowered
+    distributions.standard_gamma = original
   # Interleaved repetitions (time_training's own medians ran one program after the other).
   times = {"standard_gamma": [], "jax.random.gamma": []}
   runs = {"standard_gamma": fixed, "jax.random.gamma": batched}
