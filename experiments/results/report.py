@@ -192,9 +192,9 @@ def _optimum_table(
   return lines
 
 
-def _late_table(rows: list[dict], reference: str) -> list[str]:
-  """Late learning (the paper's claim b): each agent's peak learning return and how far it
-  fell from it by the end, per method; a method that overfits late drops more."""
+def late_learning(rows: list[dict]) -> dict[str, np.ndarray]:
+  """Per method, one row per agent: the peak of its smoothed learning curve, the episode that
+  ends the best window, and its final return (the mean over its last 10% of episodes)."""
   window = smoothing_window(rows)
   per_method = {}
   for method, curves in per_seed_curves(rows, "return").items():
@@ -206,6 +206,14 @@ def _late_table(rows: list[dict], reference: str) -> list[str]:
       final = float(np.mean(curve[-max(1, len(curve) // 10) :]))
       agents.append((float(smoothed.max()), last, final))
     per_method[method] = np.asarray(agents, float).reshape(-1, 3)
+  return per_method
+
+
+def _late_table(rows: list[dict], reference: str) -> list[str]:
+  """Late learning (the paper's claim b): each agent's peak learning return and how far it
+  fell from it by the end, per method; a method that overfits late drops more."""
+  window = smoothing_window(rows)
+  per_method = late_learning(rows)
   lines = [
     f"Late learning: per agent, the peak of its learning curve (moving average of {window}",
     "episodes; 'at' is the episode that ends the best window, median over agents), its final",
