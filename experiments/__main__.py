@@ -4,7 +4,8 @@ python -m experiments run --task swingup --methods none,hard,soft,t-soft --seeds
 python -m experiments plot DIR
 python -m experiments report DIR
 python -m experiments reproduce --out DIR [--budget-scale 0.1] [--max-steps N]
-python -m experiments merge PART PART ... --out DIR   (parts: --first-seed A --seeds N runs)
+python -m experiments merge PART PART ... --out DIR   (parts: disjoint seeds or methods)
+python -m experiments audit DIR [DIR ...]   (the numbers the reports round or do not print)
 
 plot and report also take a folder of studies (reproduce's --out, one subfolder per study):
 they draw the paper's Figs. 4-7 over the subfolders named after their task, and report
@@ -164,10 +165,18 @@ def build_parser() -> argparse.ArgumentParser:
   compare.add_argument("--out", type=Path, required=True, help="the PNG to write")
 
   merge = sub.add_parser(
-    "merge", help="join finished parts of one study (disjoint seeds, --first-seed) into one"
+    "merge",
+    help="join finished parts of one study (disjoint seeds, --first-seed, or disjoint"
+    " methods, --methods) into one",
   )
   merge.add_argument("parts", type=Path, nargs="+", help="the parts' folders")
   merge.add_argument("--out", type=Path, required=True, help="the merged study's folder")
+
+  audit = sub.add_parser(
+    "audit",
+    help="the numbers the docs quote that report rounds or does not print (Markdown on stdout)",
+  )
+  audit.add_argument("dirs", type=Path, nargs="+", help="studies or folders of studies")
 
   rep = sub.add_parser("reproduce", help="the paper's study: 4 tasks x 4 methods, task by task")
   rep.add_argument("--out", type=Path, default=Path("runs/reproduce"))
@@ -224,6 +233,15 @@ def main(argv: list[str] | None = None) -> int:
       return 2
     for path in written:
       print(path)
+    return 0
+  if args.command == "audit":
+    from experiments.results.audit import audit
+
+    try:
+      print(audit(args.dirs), end="")
+    except ValueError as error:
+      print(f"error: {error}", file=sys.stderr)
+      return 2
     return 0
   if args.command == "compare":
     try:

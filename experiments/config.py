@@ -7,7 +7,7 @@ part of the compiled program, while the float fields of `AgentConfig` and
 (`AgentSpec`), so one compiled program runs agents with different values (a sweep over
 beta_TD or the learning rate, say) as it runs different target-update methods.
 
-This module imports no physics engine: `results.py` and the CLI's `plot` and `report`
+This module imports no physics engine: `experiments.results` and the CLI's `plot` and `report`
 use `StudyConfig`, `LOG_FIELDS` and the output file names from here.
 """
 
@@ -366,6 +366,7 @@ SUMMED_LOG_FIELDS = ("return", "length")
 
 # A study's output folder.
 CONFIG_FILE = "config.json"
+CORRECTIONS_FILE = "PROVENANCE.md"
 CHECKPOINT_FILE = "checkpoint.msgpack"
 EPISODES_FILE = "episodes.csv"
 SCORES_FILE = "scores.csv"

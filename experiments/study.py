@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import datetime
 import functools
 import json
 import os
@@ -101,6 +102,33 @@ def source_revision() -> dict:
   return {"git_commit": commit, "git_dirty": bool(status.strip())}
 
 
+def machine_description() -> dict:
+  """The machine that runs: its CPU (model name, family / model / stepping, vector
+  instruction sets), core count and operating system.
+
+  Results are deterministic for a machine, a program and a device count, and XLA:CPU rounds
+  differently on another CPU — two VMs that both call themselves "AMD EPYC" gave Ant other
+  trajectories from the first episode (docs/reproduction.md, "Provenance") — so a study
+  records where it ran, with the details that tell such CPUs apart.
+  """
+  import platform
+
+  first = {}  # the first processor's block of /proc/cpuinfo: a VM's cores are alike
+  with contextlib.suppress(OSError):
+    for line in Path("/proc/cpuinfo").read_text().splitlines():
+      if not line.strip():
+        break
+      key, _, value = line.partition(":")
+      first[key.strip()] = value.strip()
+  found = {"cpu": first.get("model name") or platform.processor() or platform.machine()}
+  for key, name in (("cpu family", "family"), ("model", "model"), ("stepping", "stepping")):
+    if key in first:
+      found[name] = first[key]
+  if "flags" in first:
+    found["simd"] = sorted(f for f in first["flags"].split() if f.startswith(("avx", "fma", "amx")))
+  return {**found, "cores": os.cpu_count(), "system": platform.platform()}
+
+
 def resolved(config: StudyConfig) -> StudyConfig:
   """The config with the task's default backend filled in (what actually runs)."""
   if config.task.backend is not None:
@@ -137,7 +165,13 @@ def prepare_out_dir(config: StudyConfig, out_dir: Path) -> bool:
     raise StudyMismatchError(
       f"{out_dir} has a checkpoint but no {CONFIG_FILE}; refusing to reuse it"
     )
-  provenance = {"source": source_revision(), "versions": package_versions()}
+  provenance = {
+    "source": source_revision(),
+    "versions": package_versions(),
+    "machine": machine_description(),
+    # This stretch's start (UTC); a resumed study keeps its earlier stretches' below.
+    "started": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+  }
   distinct = []
   for entry in earlier_runs:
     if entry != provenance and entry not in distinct:
@@ -155,8 +189,9 @@ def prepare_out_dir(config: StudyConfig, out_dir: Path) -> bool:
 
 
 def _provenance_of(written: dict) -> list[dict]:
-  """The source and versions an existing config.json recorded (none if it has neither)."""
-  entry = {k: written[k] for k in ("source", "versions") if k in written}
+  """The source, versions, machine and start an existing config.json recorded (none if it
+  has none of them)."""
+  entry = {k: written[k] for k in ("source", "versions", "machine", "started") if k in written}
   return [entry] if entry else []
 
 

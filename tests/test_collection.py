@@ -183,6 +183,29 @@ def test_compare_draws_two_folders_side_by_side_on_the_tasks_they_share(tmp_path
   assert cli.main([*argv, "--labels", "code's eps", "paper's rule"]) == 0
   data = out.read_bytes()
   assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+  # What it draws: the task both folders share; t-soft's tau_i mean, max and min of each
+  # folder, each line in the legend and the min dotted; soft's and t-soft's divergence.
+  import matplotlib.pyplot as plt
+
+  from experiments.results.figures import comparison_figure
+
+  fig = comparison_figure([tmp_path / "a", tmp_path / "b"], ["code's eps", "paper's rule"])
+  axes = np.asarray(fig.axes).reshape(3, -1)
+  assert axes.shape[1] == 1 and axes[0, 0].get_title() == "ant: test score"
+  tau_lines = {line.get_label(): line for line in axes[1, 0].get_lines()}
+  assert set(tau_lines) == {f"{r}: t-soft {s}" for r in ("code's eps", "paper's rule")
+                            for s in ("mean", "max", "min")}  # fmt: skip
+  legend = {t.get_text() for t in axes[1, 0].get_legend().get_texts()}
+  assert legend == set(tau_lines)
+  assert tau_lines["paper's rule: t-soft min"].get_linestyle() == ":"
+  rows = results.read_csv(tmp_path / "b" / "ant" / "episodes.csv")
+  mins = [float(r["value_rate_min"]) for r in rows if r["method"] == "t-soft"]
+  drawn = tau_lines["paper's rule: t-soft min"].get_ydata()
+  assert min(mins) <= drawn.min() and drawn.max() <= max(mins)
+  divergence = {line.get_label() for line in axes[2, 0].get_lines()}
+  assert divergence == {f"{r}: {m}" for r in ("code's eps", "paper's rule")
+                        for m in ("soft", "t-soft")}  # fmt: skip
+  plt.close(fig)
   # One label per folder; folders with no task in common: a clear error, no traceback.
   assert cli.main([*argv, "--labels", "only one"]) == 2
   assert "one label each" in capsys.readouterr().err

@@ -75,6 +75,12 @@ def test_a_tiny_study_runs_and_reports(tmp_path):
   # No update before rejax's fill_buffer (2,048 steps): no tau_i to report after it.
   assert "| sac | pendulum | clean | — | — | — |" in summary
   assert "| sac | pendulum | 512 | 256 | 8 |" in summary  # the run's budget, from config.json
+  # Hand-written corrections to the folder's and the run's config.json are printed.
+  (tmp_path / "PROVENANCE.md").write_text("# Notes\n\n- Ran on the Intel VM.\n")
+  (out / "PROVENANCE.md").write_text("- No commit was recorded.\n")
+  summary = report.write_report(tmp_path).read_text()
+  assert "\n\n- Correction (PROVENANCE.md): Ran on the Intel VM.\n" in summary
+  assert "- Correction (sac_pendulum/PROVENANCE.md): No commit was recorded.\n" in summary
 
 
 def _synthetic_rows(shift_tsoft, seeds=8):

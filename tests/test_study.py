@@ -100,9 +100,17 @@ def test_resume_equals_uninterrupted(tmp_path):
   np.testing.assert_array_equal(done["scores"], whole["scores"])
   resumed = json.loads(path.read_text())
   assert resumed["source"] == _git_source()
+  # The earlier stretch's machine and start stay with it; this stretch records its own.
   assert resumed["earlier_runs"] == [
-    {"source": {"git_commit": "0" * 40, "git_dirty": True}, "versions": written["versions"]}
+    {
+      "source": {"git_commit": "0" * 40, "git_dirty": True},
+      "versions": written["versions"],
+      "machine": written["machine"],
+      "started": written["started"],
+    }
   ]
+  assert resumed["machine"] == study.machine_description() and resumed["machine"]["cpu"]
+  assert resumed["started"] >= written["started"]
   assert json.loads((tmp_path / "whole" / "config.json").read_text())["earlier_runs"] == []
 
 

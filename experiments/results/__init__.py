@@ -14,7 +14,10 @@ Files in a study's output folder:
 A folder of studies (one subfolder each, `reproduce`'s output) gets a combined summary.md
 (`write_collection_report`: scores, Welch's t-tests, tau_i and divergence tables) and the
 paper's Figs. 4-7 over the subfolders named after their task (`write_collection_figures`).
-`merge_studies` joins the finished parts of one study run on disjoint seeds.
+`merge_studies` joins the finished parts of one study run on disjoint seeds or methods;
+`audit` prints the numbers the reports round or do not print. A folder's PROVENANCE.md
+(bullets written by hand) corrects its config.json where that is wrong or silent, and every
+report prints its bullets under the code line.
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ from experiments.results.figures import (
 from experiments.results.files import (
   EPISODE_COLUMNS,
   per_seed_curves,
+  read_corrections,
   read_csv,
   read_provenance,
   study_dirs,
@@ -41,7 +45,12 @@ from experiments.results.files import (
   write_csvs,
 )
 from experiments.results.merge import merge_studies
-from experiments.results.report import provenance_line, write_collection_report, write_report
+from experiments.results.report import (
+  provenance_line,
+  provenance_lines,
+  write_collection_report,
+  write_report,
+)
 from experiments.results.stats import mean_ci, scores_by_method, smoothing_window, welch_p_value
 
 __all__ = [
@@ -52,6 +61,8 @@ __all__ = [
   "merge_studies",
   "per_seed_curves",
   "provenance_line",
+  "provenance_lines",
+  "read_corrections",
   "read_csv",
   "read_provenance",
   "scores_by_method",

@@ -206,11 +206,17 @@ RUN_COLORS = ("tab:gray", "tab:red", "tab:purple", "tab:brown")
 
 
 def write_comparison_figure(roots: list[Path], labels: list[str], out: Path) -> Path:
+  """`comparison_figure`, saved as `out` (a PNG)."""
+  return _save(comparison_figure(roots, labels), Path(out))
+
+
+def comparison_figure(roots: list[Path], labels: list[str]):
   """Folders of studies side by side, per task they share (one column each):
 
   raw test scores per method (mean and 95% CI; one bar per folder), t-soft's value-target
-  tau_i (mean solid, max and min dashed) and the divergence of soft (dashed) and t-soft
-  (solid), one colour per folder. Raw scores, since normalised ones are per study.
+  tau_i (mean solid, max dashed, min dotted, each in the legend) and the divergence of soft
+  (dashed) and t-soft (solid), one colour per folder. Raw scores, since normalised ones are
+  per study. Returns the matplotlib figure (rows: scores, tau_i, divergence).
   """
   import matplotlib
 
@@ -242,10 +248,10 @@ def write_comparison_figure(roots: list[Path], labels: list[str], out: Path) -> 
     for j, (d, label) in enumerate(zip(dirs, labels, strict=True)):
       rows = read_csv(d / EPISODES_FILE)
       window = smoothing_window(rows)
-      for stat, style in (("mean", "-"), ("max", "--"), ("min", "--")):
+      for stat, style in (("mean", "-"), ("max", "--"), ("min", ":")):
         curves = per_seed_curves(rows, f"value_rate_{stat}").get("t-soft")
         if curves:
-          name = f"{label}: t-soft {stat}" if stat != "min" else None
+          name = f"{label}: t-soft {stat}"
           _band(axes[1, c], curves, name, window, color=RUN_COLORS[j], style=style)
       divergence = per_seed_curves(rows, "divergence")
       for method, style in (("soft", "--"), ("t-soft", "-")):
@@ -259,4 +265,4 @@ def write_comparison_figure(roots: list[Path], labels: list[str], out: Path) -> 
   for r in range(3):
     axes[r, 0].legend(fontsize=7)
   fig.suptitle(" vs ".join(labels) + " (mean over seeds, 95% CI; curves: moving averages)")
-  return _save(fig, Path(out))
+  return fig

@@ -3,7 +3,11 @@
 episodes.csv  task, method, seed, episode, return, length, tau_i statistics of the value
               and policy targets, divergence, trace decay (one row per learning episode)
 scores.csv    task, method, seed, test_median, the test returns (';'-separated)
-config.json   the study, its agents, the git commit and the package versions that ran
+config.json   the study, its agents, the git commit, the package versions and (since 0.5)
+              the machine and start time that ran it
+PROVENANCE.md (optional, written by hand) corrections to the files beside it: where a
+              config.json is wrong or silent (a stale version, the machine), its bullet
+              points say so, and the reports print them under the code line
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ import numpy as np
 
 from experiments.config import (
   CONFIG_FILE,
+  CORRECTIONS_FILE,
   EPISODES_FILE,
   LOG_FIELDS,
   SCORES_FILE,
@@ -61,10 +66,13 @@ def read_provenance(out_dir: Path) -> dict | None:
   """What a study's config.json says about the code that ran it, or None without one.
 
   Returns:
-    {"git_commit", "git_dirty", "tsoft_jax", "parts"}; a folder written before v0.3
-    recorded no commit (None) and its tsoft_jax version from installed metadata (possibly
-    stale). "parts" is None but for a merged study (`experiments.results.merge`), which has
-    no commit of its own: then one such dict per part, with its "seeds" ("seeds 0-3").
+    {"git_commit", "git_dirty", "tsoft_jax", "machine", "started", "earlier", "parts"}; a
+    folder written before v0.3 recorded no commit (None) and its tsoft_jax version from
+    installed metadata (possibly stale), one before 0.5 no machine or start (None).
+    "earlier" lists the same dicts (without "earlier" and "parts") for the code that ran
+    the earlier chunks of a resumed study. "parts" is None but for a merged study
+    (`experiments.results.merge`), which has no commit of its own: then one such dict per
+    part, with its "seeds" ("seeds 0-3").
   """
   path = Path(out_dir) / CONFIG_FILE
   if not path.exists():
@@ -76,13 +84,41 @@ def read_provenance(out_dir: Path) -> dict | None:
   return found
 
 
-def _code_of(written: dict) -> dict:
+def _code_of(written: dict, earlier: bool = True) -> dict:
   source = written.get("source", {})
-  return {
+  found = {
     "git_commit": source.get("git_commit"),
     "git_dirty": source.get("git_dirty"),
     "tsoft_jax": written.get("versions", {}).get("tsoft_jax"),
+    "machine": written.get("machine"),
+    "started": written.get("started"),
   }
+  if earlier:
+    found["earlier"] = [_code_of(e, earlier=False) for e in written.get("earlier_runs", [])]
+  return found
+
+
+def read_corrections(folder: Path) -> list[str]:
+  """The bullet points of a folder's PROVENANCE.md (its corrections), [] without one.
+
+  Each item is one bullet ("- " or "* " at the start of a line) with its continuation
+  lines joined, so a wrapped bullet comes back as one line.
+  """
+  path = Path(folder) / CORRECTIONS_FILE
+  if not path.exists():
+    return []
+  items: list[str] = []
+  inside = False
+  for line in path.read_text().splitlines():
+    stripped = line.strip()
+    if line.startswith(("- ", "* ")):
+      items.append(stripped[2:].strip())
+      inside = True
+    elif inside and stripped and line[:1].isspace():
+      items[-1] += " " + stripped
+    else:
+      inside = False
+  return items
 
 
 def per_seed_curves(rows: list[dict], column: str) -> dict[str, list[np.ndarray]]:

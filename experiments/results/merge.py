@@ -1,25 +1,36 @@
-"""Joining the parts of one study: the same study run on disjoint seeds (`--first-seed`).
+"""Joining the parts of one study: the same study run on disjoint seeds or methods.
 
 A study too long for one sitting (Ant at the paper's 1,500 episodes: ~1.5M steps per agent)
-runs as parts that each finish on their own, e.g. seeds 0-3, then 4-6, then 7-9. Each
-agent's run depends only on its own seed, so the parts' agents are the whole study's.
-`merge_studies` checks that the parts are one study, writes its CSVs in the study's agent
-order, a config.json that records each part's code, and the summary and figures.
+runs as parts that each finish on their own: seeds 0-3, then 4-6, then 7-9
+(`--first-seed`), and a method added later runs as a part of its own (`--methods none`
+over the same seeds). Each agent's run depends only on its own method and seed, so the
+parts' agents are the whole study's. `merge_studies` checks that the parts are one study
+whose agents they cover once each, writes its CSVs in the study's agent order, a
+config.json that records each part's code, and the summary and figures.
 """
 
 from __future__ import annotations
 
 import csv
-import itertools
 import json
+import re
 import shutil
 from pathlib import Path
 
-from experiments.config import CHECKPOINT_FILE, CONFIG_FILE, EPISODES_FILE, SCORES_FILE
+import tsoft_jax
+from experiments.config import (
+  CHECKPOINT_FILE,
+  CONFIG_FILE,
+  CORRECTIONS_FILE,
+  EPISODES_FILE,
+  SCORES_FILE,
+)
 from experiments.results.figures import write_figures
+from experiments.results.files import read_corrections
 from experiments.results.report import write_report
 
 LEAF_STATS_FILE = "leaf_stats.md"
+_GRID_KEYS = ("methods", "seeds", "first_seed")
 
 
 def _seed_range(study: dict) -> tuple[int, int]:
@@ -27,12 +38,23 @@ def _seed_range(study: dict) -> tuple[int, int]:
   return first, first + int(study["seeds"])
 
 
-def _without_seeds(study: dict) -> dict:
-  return {k: v for k, v in study.items() if k not in ("seeds", "first_seed")}
+def _without_grid(study: dict) -> dict:
+  return {k: v for k, v in study.items() if k not in _GRID_KEYS}
 
 
-def _part_label(first: int, end: int) -> str:
+def _seeds_label(first: int, end: int) -> str:
   return f"seeds {first}-{end - 1}" if end - first > 1 else f"seed {first}"
+
+
+def _agents(study: dict) -> set[tuple[str, int]]:
+  return {(m, s) for m in study["methods"] for s in range(*_seed_range(study))}
+
+
+def _method_order(method: str) -> int:
+  """The paper's order (none, hard, soft, t-soft) for the presets, then the others."""
+  base = method.partition("[")[0]
+  presets = list(tsoft_jax.PRESETS)
+  return presets.index(base) if base in presets else len(presets)
 
 
 def read_part(part: Path) -> dict:
@@ -50,15 +72,19 @@ def read_part(part: Path) -> dict:
 def merge_studies(parts: list[Path], out_dir: Path) -> list[Path]:
   """Joins finished parts of one study into `out_dir`. Returns the files written.
 
-  The parts must be the same study (task, methods, budgets, networks, agent, optimizer,
-  protocol) on seed ranges that together are contiguous and do not overlap. Each part's
-  `leaf_stats.md`, where it has one, is copied as `leaf_stats_seeds_A-B.md` (the statistics
-  need a part's checkpoint, which the merge does not read).
+  The parts must be the same study (task, budgets, networks, agent, optimizer, protocol)
+  on disjoint sets of agents, and together run every method on every seed of one
+  contiguous range: parts on disjoint seed ranges with the same methods, parts on the same
+  seeds with disjoint methods, or a mix. Each part's `leaf_stats.md`, where it has one, is
+  copied as `leaf_stats_LABEL.md` (LABEL: the part's seeds, and its methods where they are
+  not all of the study's; the statistics need a part's checkpoint, which the merge does not
+  read), and the bullets of its PROVENANCE.md go into the merged folder's, labelled with
+  the part.
 
   Raises:
     ValueError: fewer than two parts, a part that is not a finished study, parts of
-      different studies, overlapping or missing seeds, or `out_dir` being a part or holding
-      a checkpoint.
+      different studies, overlapping or missing agents, or `out_dir` being a part or
+      holding a checkpoint.
   """
   parts = [Path(p) for p in parts]
   out_dir = Path(out_dir)
@@ -69,28 +95,42 @@ def merge_studies(parts: list[Path], out_dir: Path) -> list[Path]:
   if (out_dir / CHECKPOINT_FILE).exists():
     raise ValueError(f"{out_dir} holds a study's checkpoint; write the merge to a new folder")
   written = {p: read_part(p) for p in parts}
-  parts.sort(key=lambda p: _seed_range(written[p]["study"]))
-  first = written[parts[0]]["study"]
+  study_of = lambda p: written[p]["study"]
+  parts.sort(
+    key=lambda p: (min(map(_method_order, study_of(p)["methods"])), _seed_range(study_of(p)))
+  )
+  first = study_of(parts[0])
   for part in parts[1:]:
-    study = written[part]["study"]
-    if _without_seeds(study) != _without_seeds(first):
-      differ = sorted(
-        k for k in {*study, *first} - {"seeds", "first_seed"} if study.get(k) != first.get(k)
-      )
+    study = study_of(part)
+    if _without_grid(study) != _without_grid(first):
+      differ = sorted(k for k in {*study, *first} - set(_GRID_KEYS) if study.get(k) != first.get(k))
       raise ValueError(f"{part} is another study than {parts[0]}: {', '.join(differ)} differ")
-  ranges = [_seed_range(written[p]["study"]) for p in parts]
-  for (before, (_, end)), (after, (start, _)) in itertools.pairwise(
-    zip(parts, ranges, strict=True)
-  ):
-    if start < end:
-      raise ValueError(f"{before} and {after} overlap: both run seed {start}")
-    if start > end:
-      raise ValueError(f"no part runs {_part_label(end, start)} (between {before} and {after})")
-  start, end = ranges[0][0], ranges[-1][1]
-  merged = {**first, "seeds": end - start, "first_seed": start}
+  for i, before in enumerate(parts):
+    for after in parts[i + 1 :]:
+      both = _agents(study_of(before)) & _agents(study_of(after))
+      if both:
+        method, seed = min(both, key=lambda a: (_method_order(a[0]), a[1]))
+        who = "" if study_of(before)["methods"] == study_of(after)["methods"] else f"{method} "
+        raise ValueError(f"{before} and {after} overlap: both run {who}seed {seed}")
+  methods = sorted(
+    dict.fromkeys(m for p in parts for m in study_of(p)["methods"]), key=_method_order
+  )
+  start = min(_seed_range(study_of(p))[0] for p in parts)
+  end = max(_seed_range(study_of(p))[1] for p in parts)
+  missing = {(m, s) for m in methods for s in range(start, end)}
+  for part in parts:
+    missing -= _agents(study_of(part))
+  if missing:
+    seeds = sorted({s for _, s in missing})
+    if all((m, s) in missing for m in methods for s in seeds):  # whole seeds: a gap
+      gap_end = next((s for s in range(seeds[0], end) if s not in seeds), end)
+      raise ValueError(f"no part runs {_seeds_label(seeds[0], gap_end)}")
+    method, seed = min(missing, key=lambda a: (_method_order(a[0]), a[1]))
+    raise ValueError(f"no part runs {method} seed {seed}")
+  merged = {**first, "methods": methods, "seeds": end - start, "first_seed": start}
   out_dir.mkdir(parents=True, exist_ok=True)
 
-  order = {m: i for i, m in enumerate(first["methods"])}
+  order = {m: i for i, m in enumerate(methods)}
   agent_key = lambda row: (order[row["method"]], int(row["seed"]))
   for name, key in (
     (EPISODES_FILE, lambda r: (*agent_key(r), int(r["episode"]))),
@@ -109,20 +149,26 @@ def merge_studies(parts: list[Path], out_dir: Path) -> list[Path]:
       writer.writeheader()
       writer.writerows(sorted(rows, key=key))  # values copied as written, not re-rounded
 
-  records = []
+  records, corrections = [], []
   for part in parts:
-    label = _part_label(*_seed_range(written[part]["study"]))
+    study = study_of(part)
+    label = _seeds_label(*_seed_range(study))
+    if list(study["methods"]) != methods:
+      label = f"{', '.join(study['methods'])}: {label}"
     record = {"seeds": label, "folder": part.name}
     record |= {
-      k: written[part][k] for k in ("source", "versions", "earlier_runs") if k in written[part]
+      k: written[part][k]
+      for k in ("source", "versions", "machine", "started", "earlier_runs")
+      if k in written[part]
     }
     records.append(record)
+    corrections += [f"{label} ({part.name}): {c}" for c in read_corrections(part)]
     if (part / LEAF_STATS_FILE).exists():
-      target = out_dir / f"leaf_stats_{label.replace(' ', '_')}.md"
+      target = out_dir / f"leaf_stats_{re.sub(r'[^A-Za-z0-9.-]+', '_', label)}.md"
       shutil.copyfile(part / LEAF_STATS_FILE, target)
   payload = {
     "study": merged,
-    "agents": [{"method": m, "seed": s} for m in merged["methods"] for s in range(start, end)],
+    "agents": [{"method": m, "seed": s} for m in methods for s in range(start, end)],
     # The code that ran each part (a merged study has no single commit).
     "parts": records,
     "merged": "python -m experiments merge "
@@ -130,5 +176,12 @@ def merge_studies(parts: list[Path], out_dir: Path) -> list[Path]:
     + f" --out {out_dir}",
   }
   (out_dir / CONFIG_FILE).write_text(json.dumps(payload, indent=2))
-  return [out_dir / CONFIG_FILE, out_dir / EPISODES_FILE, out_dir / SCORES_FILE,
+  extra = []
+  if corrections:
+    # The parts' corrections hold for their agents here too (the reports print them).
+    text = "# Provenance: corrections carried over from the parts\n\n"
+    text += "".join(f"- {c}\n" for c in corrections)
+    (out_dir / CORRECTIONS_FILE).write_text(text)
+    extra = [out_dir / CORRECTIONS_FILE]
+  return [*extra, out_dir / CONFIG_FILE, out_dir / EPISODES_FILE, out_dir / SCORES_FILE,
           write_report(out_dir), *write_figures(out_dir)]  # fmt: skip

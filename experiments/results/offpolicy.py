@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.results.files import read_csv
+from experiments.results.files import read_corrections, read_csv
 from experiments.results.stats import holm, mean_ci, welch_p_value
 
 REPORT_FILE = "offpolicy.md"
@@ -165,6 +165,14 @@ def write_report(root: Path) -> Path:
     " | Q t-soft |",
     "|---|---|---|---:|---:|---:|---:|---:|---|---:|---:|",
   ]
+  # Corrections written by hand (PROVENANCE.md) to the folder's and each run's config.json.
+  notes = [f"- Correction (PROVENANCE.md): {c}" for c in read_corrections(root)]
+  for run_dir in sorted({p.parent for p in root.rglob("evals.csv")}):
+    notes += [
+      f"- Correction ({run_dir.name}/PROVENANCE.md): {c}" for c in read_corrections(run_dir)
+    ]
+  if notes:
+    lines[1:1] = ["", *notes]
   for r in rows:
     rewards = "clean" if r["corruption"] == 0 else f"corrupted ({r['corruption']:g})"
     lines.append(

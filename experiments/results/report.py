@@ -8,7 +8,13 @@ from pathlib import Path
 import numpy as np
 
 from experiments.config import EPISODES_FILE, SUMMARY_FILE, TASK_TABLE, method_spec
-from experiments.results.files import per_seed_curves, read_csv, read_provenance, study_dirs
+from experiments.results.files import (
+  per_seed_curves,
+  read_corrections,
+  read_csv,
+  read_provenance,
+  study_dirs,
+)
 from experiments.results.stats import (
   holm,
   mean_ci,
@@ -22,7 +28,9 @@ from experiments.results.stats import (
 def provenance_line(out_dir: Path) -> str:
   """'Code: commit C (no uncommitted changes), tsoft_jax V.' from the study's config.json.
 
-  A merged study names each part's code: 'Code, by part: seeds 0-3 commit C (...), ...'.
+  A resumed study names the code of its earlier chunks too ('earlier chunks: ...'), a
+  study written by 0.5 or later the machine and its start; a merged study names each
+  part's code: 'Code, by part: seeds 0-3 commit C (...), ...'.
   """
   found = read_provenance(out_dir)
   if found is None:
@@ -32,7 +40,29 @@ def provenance_line(out_dir: Path) -> str:
   return f"Code: {_code(found)}."
 
 
+def provenance_lines(out_dir: Path) -> list[str]:
+  """The code line, then each correction of the folder's PROVENANCE.md on a line of its own."""
+  corrections = [f"- Correction (PROVENANCE.md): {c}" for c in read_corrections(out_dir)]
+  return [provenance_line(out_dir), *(["", *corrections] if corrections else [])]
+
+
 def _code(found: dict) -> str:
+  text = _commit(found)
+  machine = found.get("machine")
+  if machine:
+    cpu = machine.get("cpu", "an unnamed CPU")
+    if "family" in machine:
+      cpu += f" (family {machine['family']}, model {machine.get('model', '?')})"
+    text += f", on {cpu}"
+  if found.get("started"):
+    text += f", started {found['started']}"
+  earlier = found.get("earlier") or []
+  if earlier:
+    text += "; earlier chunks: " + "; ".join(_commit(e) for e in earlier)
+  return text
+
+
+def _commit(found: dict) -> str:
   if found["git_commit"] is None:
     commit = "commit not recorded (written before v0.3, or run outside a git checkout)"
   else:
@@ -48,7 +78,7 @@ def write_report(out_dir: Path) -> Path:
   lines = [
     f"# {task}: test scores",
     "",
-    provenance_line(out_dir),
+    *provenance_lines(out_dir),
     "",
     "Score of an agent: the median return of its deterministic policy over the test",
     "episodes. Mean over seeds with the 95% CI (Student-t); normalised per task by the min",
@@ -108,13 +138,16 @@ def write_collection_report(root: Path, reference: str = "t-soft") -> Path:
     f"{reference} in this folder. Successes: agents whose score reaches the task's threshold",
     "(`experiments.config.TASK_TABLE`, with its reason).",
   ]
+  corrections = read_corrections(root)
+  if corrections:
+    lines += [f"- Correction (PROVENANCE.md): {c}" for c in corrections] + [""]
   for path, task, raw, normalised in studies:
     rows = read_csv(path / EPISODES_FILE)
     threshold = TASK_TABLE[task].success_score if task in TASK_TABLE else None
     lines += [
       f"## {path.name}",
       "",
-      provenance_line(path),
+      *provenance_lines(path),
       "",
       f"Learning per agent: {_learning_steps(rows)}.",
       "",

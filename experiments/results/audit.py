@@ -1,0 +1,167 @@
+"""The numbers docs/reproduction.md quotes that `report` does not print, from the CSVs alone.
+
+    python -m experiments audit results/2026-12-16 results/2026-12-16/paper_budgets
+
+For every finished study under the folders given (a study folder, or a folder of studies):
+the test scores at full precision with each method's rank and the smallest CI, the
+divergence of each method against t-soft's (ratio and Welch's test) with one Holm family
+over all of them, the shares of episodes behind the tau_i claims at four decimals, and,
+for two studies of the same task, how far their agents share a start (identical returns
+and lengths over the shorter study's episodes). The report's tables round these; the
+verdicts in the docs are read from here.
+"""
+
+from __future__ import annotations
+
+from itertools import combinations
+from pathlib import Path
+
+import numpy as np
+
+from experiments.config import EPISODES_FILE, SCORES_FILE, method_spec
+from experiments.results.files import per_seed_curves, read_csv, study_dirs
+from experiments.results.stats import holm, mean_ci, scores_by_method, welch_p_value
+
+REFERENCE = "t-soft"
+_STATS = ("mean", "max", "min")
+
+
+def studies_under(folders: list[Path]) -> list[Path]:
+  """The finished studies named by `folders`: each a study itself or a folder of studies."""
+  found = []
+  for folder in map(Path, folders):
+    if (folder / SCORES_FILE).exists():
+      found.append(folder)
+    elif folder.is_dir():
+      found += study_dirs(folder)
+    else:
+      raise ValueError(f"{folder} is not a folder")
+  if not found:
+    names = ", ".join(map(str, folders))
+    raise ValueError(f"no finished study (a folder with scores.csv) under {names}")
+  return found
+
+
+def score_lines(study: Path) -> list[str]:
+  """Per method: mean test score, its 95% CI, its rank by mean (1 = highest)."""
+  _, raw, _ = scores_by_method(study)
+  means = {m: float(v.mean()) for m, v in raw.items()}
+  halves = {m: mean_ci(v)[1] for m, v in raw.items()}
+  ranked = sorted(means, key=means.get, reverse=True)
+  lines = ["| method | seeds | mean score | 95% CI | rank by mean |", "|---|---:|---:|---:|---:|"]
+  for m in raw:
+    lines.append(
+      f"| {m} | {len(raw[m])} | {means[m]:.2f} | ±{halves[m]:.2f} | {ranked.index(m) + 1} |"
+    )
+  # "none": a copy every step (n = 1, tau = 1), i.e. no target network.
+  targets = [m for m in raw if tuple(method_spec(m).update[:2]) != (1, 1.0)]
+  lines += [
+    "",
+    f"Highest mean: {ranked[0]}; lowest: {ranked[-1]}. Smallest CI: {min(halves, key=halves.get)}"
+    + (
+      f" (of the methods with a target: {min(targets, key=halves.get)})."
+      if targets and len(targets) < len(raw)
+      else "."
+    ),
+  ]
+  return lines
+
+
+def divergence_tests(study: Path) -> dict[str, tuple[float, float]]:
+  """Per method but t-soft: (t-soft's mean divergence / the method's, Welch's p of the
+  per-agent means). Empty where the study has no t-soft."""
+  curves = per_seed_curves(read_csv(study / EPISODES_FILE), "divergence")
+  if REFERENCE not in curves:
+    return {}
+  per_agent = {m: np.array([c.mean() for c in cs if len(c)]) for m, cs in curves.items()}
+  ref = per_agent[REFERENCE]
+  return {
+    m: (float(ref.mean() / v.mean()), welch_p_value(ref, v))
+    for m, v in per_agent.items()
+    if m != REFERENCE and v.mean() > 0
+  }
+
+
+def rate_share_lines(study: Path) -> list[str]:
+  """For each method whose targets blend (tau < 1): the shares of episodes in which the
+  episode's mean tau_i is below tau, its max above, its min below (four decimals)."""
+  rows = read_csv(study / EPISODES_FILE)
+  lines = []
+  for method in dict.fromkeys(r["method"] for r in rows):
+    tau = method_spec(method).update.tau
+    if tau >= 1 or method_spec(method).update.nu == float("inf"):
+      continue
+    mine = [r for r in rows if r["method"] == method]
+    for network in ("value", "policy"):
+      stat = {k: np.array([float(r[f"{network}_rate_{k}"]) for r in mine]) for k in _STATS}
+      counts = [
+        int(np.sum(stat["mean"] < tau)),
+        int(np.sum(stat["max"] > tau)),
+        int(np.sum(stat["min"] < tau)),
+      ]
+      cells = [f"{c:,} ({c / len(mine):.2%})" for c in counts]
+      lines.append(
+        f"- {method}, {network} target, of {len(mine):,} episodes: mean < tau in {cells[0]},"
+        f" max > tau in {cells[1]}, min < tau in {cells[2]}"
+      )
+  return lines
+
+
+def shared_start(a: Path, b: Path) -> str:
+  """How far two studies' agents (same method and seed) run alike: identical returns and
+  lengths in every episode of the shorter run, and identical first episodes."""
+
+  def runs(study):
+    out = {}
+    for r in read_csv(study / EPISODES_FILE):
+      point = (int(r["episode"]), r["return"], r["length"])
+      out.setdefault((r["method"], r["seed"]), []).append(point)
+    return {k: [v[1:] for v in sorted(x)] for k, x in out.items()}
+
+  ra, rb = runs(a), runs(b)
+  common = sorted(set(ra) & set(rb))
+  if not common:
+    return f"{a} and {b} share no agent (method, seed)."
+  whole = sum(ra[k][: len(rb[k])] == rb[k][: len(ra[k])] for k in common)
+  first = sum(ra[k][0] == rb[k][0] for k in common)
+  return (
+    f"{a} and {b}: of {len(common)} common agents, {whole} have identical returns and lengths"
+    f" over every episode of the shorter run, {first} an identical first episode."
+  )
+
+
+def audit(folders: list[Path]) -> str:
+  """The whole audit as Markdown (see the module's docstring)."""
+  studies = studies_under(folders)
+  lines = ["# Audit: the numbers the reports round or do not print", ""]
+  tests = []
+  for study in studies:
+    lines += [f"## {study}", "", *score_lines(study), ""]
+    for method, (ratio, p) in divergence_tests(study).items():
+      tests.append((study, method, ratio, p))
+    lines += [*rate_share_lines(study), ""]
+  lines += [
+    "## Divergence: t-soft against each method",
+    "",
+    "Per agent its mean divergence over episodes; ratio of the seed means; Welch's p; Holm",
+    f"over the {sum(np.isfinite(t[3]) for t in tests)} tests of this table, and over the"
+    f" tests against soft alone.",
+    "",
+    "| study | method | t-soft / method | p | Holm (all) | Holm (vs soft) |",
+    "|---|---|---:|---:|---:|---:|",
+  ]
+  every = holm([t[3] for t in tests])
+  soft = [i for i, t in enumerate(tests) if t[1] == "soft"]
+  by_soft = dict(zip(soft, holm([tests[i][3] for i in soft]), strict=True))
+  for i, (study, method, ratio, p) in enumerate(tests):
+    soft_holm = f"{by_soft[i]:.3g}" if i in by_soft else ""
+    lines.append(f"| {study} | {method} | {ratio:.4f} | {p:.3g} | {every[i]:.3g} | {soft_holm} |")
+  by_task = {}
+  for study in studies:
+    rows = read_csv(study / SCORES_FILE)
+    by_task.setdefault(rows[0]["task"], []).append(study)
+  pairs = [pair for group in by_task.values() for pair in combinations(group, 2)]
+  if pairs:
+    lines += ["", "## Studies of one task: a shared start?", ""]
+    lines += [f"- {shared_start(a, b)}" for a, b in pairs]
+  return "\n".join(lines) + "\n"
