@@ -95,9 +95,10 @@ def make_study(
   """The agent configured for the task, and `train(nu, prob, key) -> evaluations`.
 
   Evaluations (one before learning and one every `eval_every` steps): the mean clean return
-  over the task's evaluation episodes, the critic target's mean / min / max tau_i, the mean
-  |theta - phi| of the critic against its target, and the target critic's mean Q on a replay
-  sample (what the corrupted rewards inflate).
+  over the task's evaluation episodes, the critic target's mean / min / max tau_i, the
+  divergence of the critic from its target (the unweighted mean over the critic's leaves of
+  each leaf's mean |theta - phi|, not the mean over all parameters), and the target critic's
+  mean Q on a replay sample (what the corrupted rewards inflate).
   """
   from rejax.compat import create
   from rejax.evaluate import evaluate

@@ -67,14 +67,34 @@ def test_a_tiny_study_runs_and_reports(tmp_path):
   soft_rates = {float(r["rate_mean"]) for r in rows if r["method"] == "soft"}
   assert soft_rates == {0.005}  # nu = inf: tau itself (written with 6 digits)
   summary = report.write_report(tmp_path).read_text()
-  assert "| sac | pendulum | clean |" in summary
-  assert "| sac | pendulum | corrupted (0.01) |" in summary
+  # Each row's final scores: per seed the mean clean return of the last evaluations (here
+  # the last 2 of 3), then the mean and 95% CI over seeds, as the report prints them.
+  for corruption, label in ((0.0, "clean"), (0.01, "corrupted (0.01)")):
+    cells = []
+    for method in ("soft", "t-soft"):
+      per_seed = [
+        np.mean([float(r["return"]) for r in rows if r["method"] == method
+                 and float(r["corruption"]) == corruption and r["seed"] == str(s)
+                 and int(r["eval"]) >= 1])
+        for s in range(2)
+      ]  # fmt: skip
+      mean, half = report.mean_ci(per_seed)
+      cells.append(f"{mean:.1f} ± {half:.1f}")
+    assert f"| sac | pendulum | {label} | {cells[0]} | {cells[1]} |" in summary, label
   assert (tmp_path / "offpolicy_sac_pendulum.png").exists()
   assert "| return drop | sac | pendulum |" in summary
   assert "| target Q shift | sac | pendulum |" in summary
   # No update before rejax's fill_buffer (2,048 steps): no tau_i to report after it.
   assert "| sac | pendulum | clean | — | — | — |" in summary
   assert "| sac | pendulum | 512 | 256 | 8 |" in summary  # the run's budget, from config.json
+  # The heading's tau and nu come from the runs' config.json, not from the report's text.
+  assert summary.startswith("# Soft vs t-soft in rejax's SAC and TD3 (tau = 0.005, nu = 1),")
+  configs = {
+    ("sac", "a"): {"tau": 0.005, "nu_tsoft": 1.0},
+    ("td3", "b"): {"tau": 0.01, "nu_tsoft": 1.0},
+  }
+  assert report._settings(configs) == "tau = 0.005, 0.01, nu = 1"
+  assert report._settings({}) == "tau and nu not recorded"
   # Hand-written corrections to the folder's and the run's config.json are printed.
   (tmp_path / "PROVENANCE.md").write_text("# Notes\n\n- Ran on the Intel VM.\n")
   (out / "PROVENANCE.md").write_text("- No commit was recorded.\n")

@@ -90,22 +90,36 @@ def test_update_invariants(pair, tau, nu, steps):
 
 
 @settings(max_examples=30, deadline=None)
-@given(tree_pairs(), TAUS)
-def test_nu_inf_is_the_soft_update(pair, tau):
+@given(tree_pairs(), TAUS, st.integers(1, 3))
+def test_nu_inf_is_the_soft_update(pair, tau, steps):
+  # Step after step, with a jump of 100x the pair's difference on the second, t-soft at
+  # nu = inf is optax's soft update, and tau_i = tau on every leaf.
   online, target = pair
   target = jax.tree.map(lambda x: x.astype(jnp.float32), target)
-  state = tsoft_jax.init_tsoft_state(target, tau)
-  new_target, _ = tsoft_jax.tsoft_incremental_update(online, target, state, tau, math.inf)
-  chex.assert_trees_all_close(
-    new_target, optax.incremental_update(online, target, tau), rtol=1e-5, atol=1e-5
-  )
+  soft, state = target, tsoft_jax.init_tsoft_state(target, tau)
+  for step in range(steps):
+    if step == 1:
+      online = jax.tree.map(lambda o, t: t + 100.0 * (o - t), online, target)
+    target, state = tsoft_jax.tsoft_incremental_update(online, target, state, tau, math.inf)
+    soft = optax.incremental_update(online, soft, tau)
+    chex.assert_trees_all_close(target, soft, rtol=1e-5, atol=1e-5)
+  for rate in jax.tree.leaves(state.rate):
+    np.testing.assert_allclose(rate, tau, rtol=1e-6)
 
 
 @settings(max_examples=30, deadline=None)
-@given(tree_pairs(), NUS)
-def test_tau_one_is_the_hard_update(pair, nu):
+@given(tree_pairs(), NUS, st.integers(1, 3))
+def test_tau_one_is_the_hard_update(pair, nu, steps):
+  # A copy at every step, whatever nu and a jump (100x the online values on the second step);
+  # the weight sums W_i stay 0.
   online, target = pair
   state = tsoft_jax.init_tsoft_state(target, 1.0)
-  new_target, _ = tsoft_jax.tsoft_incremental_update(online, target, state, 1.0, nu)
-  expected = jax.tree.map(lambda o, t: o.astype(t.dtype), online, target)
-  chex.assert_trees_all_equal(new_target, expected)
+  for step in range(steps):
+    if step == 1:
+      online = jax.tree.map(lambda o: 100.0 * o, online)
+    target, state = tsoft_jax.tsoft_incremental_update(online, target, state, 1.0, nu)
+    chex.assert_trees_all_equal(
+      target, jax.tree.map(lambda o, t: o.astype(t.dtype), online, target)
+    )
+  for w in jax.tree.leaves(state.weight_sum):
+    assert float(w) == 0.0

@@ -64,7 +64,12 @@ def test_cli_runs_a_tiny_study_end_to_end(tmp_path, capsys):
   scores = (out / "scores.csv").read_text().splitlines()
   assert len(scores) == 1 + 4 and len(scores[1].split(",")[-1].split(";")) == 2
   summary = (out / "summary.md").read_text()
-  assert "| none |" in summary and "| t-soft |" in summary
+  # Each method's row: its seeds, the mean test score and 95% CI from scores.csv.
+  for method in ("none", "t-soft"):
+    values = [float(r["test_median"]) for r in results.read_csv(out / "scores.csv")
+              if r["method"] == method]  # fmt: skip
+    mean, half = results.mean_ci(values)
+    assert f"| {method} | 2 | {mean:.2f} | ±{half:.2f} |" in summary, method
   commit, dirty = config["source"]["git_commit"], config["source"]["git_dirty"]
   changes = "with uncommitted changes" if dirty else "no uncommitted changes"
   assert f"Code: commit {commit} ({changes}), tsoft_jax {tsoft_jax.__version__}." in summary

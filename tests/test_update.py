@@ -66,24 +66,6 @@ def test_init_state_values_and_dtypes():
   assert state.weight_sum["w"].shape == ()
 
 
-@pytest.mark.parametrize("tau", [0.005, 0.1, 0.5, 0.9])
-def test_nu_inf_matches_optax_over_many_steps(tau):
-  key = jax.random.PRNGKey(0)
-  online = random_tree(key)
-  target_soft = target_t = perturbed(online, jax.random.PRNGKey(1), 0.5)
-  state = tsoft_jax.init_tsoft_state(target_t, tau)
-  update = jax.jit(tsoft_jax.tsoft_incremental_update)
-  for step in range(50):
-    # A jump of 100x the usual scale on some steps: the soft update follows it.
-    scale = 10.0 if step % 10 == 5 else 0.1
-    online = perturbed(online, jax.random.PRNGKey(100 + step), scale)
-    target_soft = optax.incremental_update(online, target_soft, tau)
-    target_t, state = update(online, target_t, state, tau, INF)
-  chex.assert_trees_all_close(target_t, target_soft, rtol=1e-6, atol=1e-6)
-  for rate in jax.tree.leaves(state.rate):
-    np.testing.assert_allclose(rate, tau, rtol=1e-6)
-
-
 @pytest.mark.parametrize("tau", [0.02, 0.005, 0.003, 0.5])
 def test_nu_inf_rate_is_tau_itself_and_the_target_optax_to_an_ulp(tau):
   # tau_i is tau itself at nu = inf (1 / (W + 1) is an ulp off it at tau = 0.02 and 0.003),
@@ -104,19 +86,6 @@ def test_nu_inf_rate_is_tau_itself_and_the_target_optax_to_an_ulp(tau):
   np.testing.assert_array_max_ulp(target_t, target_soft, maxulp=1)
   assert np.mean(target_t == target_soft) > 0.99
   assert float(state.rate["w"]) == float(np.float32(tau))
-
-
-@pytest.mark.parametrize("nu", [0.1, 1.0, 10.0, INF])
-def test_tau_one_is_a_copy(nu):
-  online = random_tree(jax.random.PRNGKey(0))
-  target = perturbed(online, jax.random.PRNGKey(1), 1e3)  # huge jump: still copied
-  state = tsoft_jax.init_tsoft_state(target, 1.0)
-  for _ in range(3):
-    new_target, state = tsoft_jax.tsoft_incremental_update(online, target, state, 1.0, nu)
-    chex.assert_trees_all_equal(new_target, online)
-    target = perturbed(online, jax.random.PRNGKey(2), 1e3)
-  for w in jax.tree.leaves(state.weight_sum):
-    assert float(w) == 0.0
 
 
 def random_walk(n_steps, scale, nu=1.0, tau=0.5, size=1000, seed=0):

@@ -2,14 +2,19 @@
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
 
 from experiments.config import EPISODES_FILE, FIGURE_FILES
 from experiments.results.files import per_seed_curves, read_csv, task_dirs
-from experiments.results.stats import mean_ci, scores_by_method, smooth, smoothing_window
+from experiments.results.stats import (
+  mean_ci,
+  mean_ci_along,
+  scores_by_method,
+  smooth,
+  smoothing_window,
+)
 
 # One colour per method in every figure.
 METHOD_COLORS = {"none": "tab:blue", "hard": "tab:orange", "soft": "tab:green", "t-soft": "tab:red"}
@@ -22,20 +27,25 @@ def _band(
   length = min(len(c) for c in curves)
   if length == 0:
     return
-  stack = np.stack([c[:length] for c in curves])
-  mean = stack.mean(0)
+  mean, half = mean_ci_along(np.stack([c[:length] for c in curves]))
   x = np.arange(length) + (window - 1)  # the episode that ends each window
   color = color or METHOD_COLORS.get(label)
   ax.plot(x, mean, style, label=label, color=color)
   if len(curves) > 1:
-    from scipy import stats
-
-    half = stats.t.ppf(0.975, len(curves) - 1) * stack.std(0, ddof=1) / math.sqrt(len(curves))
     ax.fill_between(x, mean - half, mean + half, alpha=0.25, color=color)
 
 
 def write_figures(out_dir: Path) -> list[Path]:
   """The paper's figures as PNGs: learning curves, normalised scores, tau_i, divergence."""
+  out_dir = Path(out_dir)
+  return [_save(fig, out_dir / name) for name, fig in study_figures(out_dir).items()]
+
+
+def study_figures(out_dir: Path) -> dict:
+  """A study's four figures as matplotlib figures, by file name (`FIGURE_FILES`):
+  learning curves (a line and a 95% band per method), normalised test scores (a bar per
+  method and a dot per agent), tau_i of both targets (mean / max / min; the methods that
+  copy, tau = 1, left out) and the divergence (a line and a band per method)."""
   import matplotlib
 
   matplotlib.use("Agg")
@@ -44,7 +54,7 @@ def write_figures(out_dir: Path) -> list[Path]:
   out_dir = Path(out_dir)
   rows = read_csv(out_dir / EPISODES_FILE)
   task, _, normalised = scores_by_method(out_dir)
-  paths = []
+  figures = {}
 
   window = smoothing_window(rows)
   smoothed = f", moving average of {window}" if window > 1 else ""
@@ -55,7 +65,7 @@ def write_figures(out_dir: Path) -> list[Path]:
     xlabel="episode", ylabel="return", title=f"{task}: learning curves\n(mean, 95% CI{smoothed})"
   )
   ax.legend()
-  paths.append(_save(fig, out_dir / FIGURE_FILES[0]))
+  figures[FIGURE_FILES[0]] = fig
 
   fig, ax = plt.subplots(figsize=(5, 4))
   methods = list(normalised)
@@ -65,7 +75,7 @@ def write_figures(out_dir: Path) -> list[Path]:
     ax.scatter(np.full(len(normalised[m]), i), normalised[m], color="k", s=10, zorder=3)
   ax.set(ylabel="normalised test score", title=f"{task}: test scores (mean, 95% CI)")
   ax.set_ylim(bottom=min(0.0, ax.get_ylim()[0]))
-  paths.append(_save(fig, out_dir / FIGURE_FILES[1]))
+  figures[FIGURE_FILES[1]] = fig
 
   # Methods with tau = 1 (none, hard) copy: their tau_i is 1 throughout and would squash
   # the scale on which t-soft's tau_i moves around tau; they are named in the title instead.
@@ -82,7 +92,7 @@ def write_figures(out_dir: Path) -> list[Path]:
     axes[0, 0].legend()
   note = f" ({', '.join(copying)}: tau_i = 1, not drawn)" if copying else ""
   fig.suptitle(f"{task}: update rates tau_i over learning (episode means){note}")
-  paths.append(_save(fig, out_dir / FIGURE_FILES[2]))
+  figures[FIGURE_FILES[2]] = fig
 
   fig, ax = plt.subplots(figsize=(6, 4))
   for method, curves in per_seed_curves(rows, "divergence").items():
@@ -94,8 +104,8 @@ def write_figures(out_dir: Path) -> list[Path]:
   )
   ax.ticklabel_format(axis="y", style="sci", scilimits=(-2, 3))
   ax.legend()
-  paths.append(_save(fig, out_dir / FIGURE_FILES[3]))
-  return paths
+  figures[FIGURE_FILES[3]] = fig
+  return figures
 
 
 def _figure_width(columns: int) -> float:
@@ -122,7 +132,14 @@ COLLECTION_FIGURE_FILES = (
 
 
 def write_collection_figures(root: Path) -> list[Path]:
-  """The paper's Figs. 4-7 over the studies named after their tasks (`task_dirs`).
+  """`collection_figures`, saved as PNGs in `root` (`COLLECTION_FIGURE_FILES`)."""
+  root = Path(root)
+  return [_save(fig, root / name) for name, fig in collection_figures(root).items()]
+
+
+def collection_figures(root: Path) -> dict:
+  """The paper's Figs. 4-7 over the studies named after their tasks (`task_dirs`), as
+  matplotlib figures by file name.
 
   fig4: learning curves, one panel per task; fig5: normalised test scores of every method
   on every task, one bar chart with 95% CIs; fig6: mean / max / min of tau_i of the value
@@ -139,7 +156,7 @@ def write_collection_figures(root: Path) -> list[Path]:
     raise ValueError(f"{root} holds no finished study named after its task")
   rows = {p.name: read_csv(p / EPISODES_FILE) for p in dirs}
   n = len(dirs)
-  paths = []
+  figures = {}
 
   fig, axes = plt.subplots(1, n, figsize=(_figure_width(n), 3.6), squeeze=False)
   for ax, path in zip(axes[0], dirs, strict=True):
@@ -149,7 +166,7 @@ def write_collection_figures(root: Path) -> list[Path]:
     ax.set(title=f"{path.name} (moving average of {window})", xlabel="episode", ylabel="return")
   axes[0, 0].legend()
   fig.suptitle("Learning curves (mean over seeds, 95% CI)")
-  paths.append(_save(fig, root / COLLECTION_FIGURE_FILES[0]))
+  figures[COLLECTION_FIGURE_FILES[0]] = fig
 
   fig, ax = plt.subplots(figsize=(2.2 + 1.8 * n, 4))
   scores = [scores_by_method(p)[2] for p in dirs]
@@ -165,7 +182,7 @@ def write_collection_figures(root: Path) -> list[Path]:
   ax.set(ylabel="normalised test score", title="Test scores (mean over seeds, 95% CI)")
   ax.set_ylim(0, 1.05)
   ax.legend(ncols=len(methods), loc="upper center", bbox_to_anchor=(0.5, -0.1))
-  paths.append(_save(fig, root / COLLECTION_FIGURE_FILES[1]))
+  figures[COLLECTION_FIGURE_FILES[1]] = fig
 
   fig, axes = plt.subplots(3, n, figsize=(_figure_width(n), 9), squeeze=False, sharex="col")
   import tsoft_jax
@@ -185,7 +202,7 @@ def write_collection_figures(root: Path) -> list[Path]:
     axes[-1, c].set(xlabel="episode")
   axes[0, 0].legend(fontsize=8)
   fig.suptitle("Update rates tau_i of the targets (episode means; mean over seeds, 95% CI)")
-  paths.append(_save(fig, root / COLLECTION_FIGURE_FILES[2]))
+  figures[COLLECTION_FIGURE_FILES[2]] = fig
 
   fig, axes = plt.subplots(1, n, figsize=(_figure_width(n), 3.6), squeeze=False)
   for ax, path in zip(axes[0], dirs, strict=True):
@@ -197,8 +214,8 @@ def write_collection_figures(root: Path) -> list[Path]:
   axes[0, 0].set(ylabel="mean|theta - phi| + mean|eta - zeta|")
   axes[0, 0].legend()
   fig.suptitle("Divergence of the targets from the online networks (episode means)")
-  paths.append(_save(fig, root / COLLECTION_FIGURE_FILES[3]))
-  return paths
+  figures[COLLECTION_FIGURE_FILES[3]] = fig
+  return figures
 
 
 # Two (or more) folders of studies of the same tasks, e.g. one study under two rules.

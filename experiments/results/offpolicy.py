@@ -148,12 +148,23 @@ def robustness(runs) -> list[dict]:
   ]
 
 
+def _settings(configs: dict) -> str:
+  """'tau = 0.005, nu = 1' from the runs' config.json files (each value once, in order);
+  'tau and nu not recorded' without them."""
+  taus = dict.fromkeys(f"{c['tau']:g}" for c in configs.values() if "tau" in c)
+  nus = dict.fromkeys(f"{c['nu_tsoft']:g}" for c in configs.values() if "nu_tsoft" in c)
+  if not taus or not nus:
+    return "tau and nu not recorded"
+  return f"tau = {', '.join(taus)}, nu = {', '.join(nus)}"
+
+
 def write_report(root: Path) -> Path:
   root = Path(root)
   runs = load_runs(root)
   rows = comparisons(runs)
   lines = [
-    "# Soft vs t-soft in rejax's SAC and TD3 (tau = 0.005, nu = 1), clean and corrupted rewards",
+    f"# Soft vs t-soft in rejax's SAC and TD3 ({_settings(load_configs(root))}), clean and"
+    " corrupted rewards",
     "",
     f"Final score: the mean clean return over the last {FINAL_EVALS} evaluations of a run; mean",
     "± 95% CI over seeds. p: Welch's test of t-soft against soft; Holm: adjusted over the",

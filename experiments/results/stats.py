@@ -24,6 +24,20 @@ def mean_ci(values) -> tuple[float, float]:
   return float(values.mean()), float(half)
 
 
+def mean_ci_along(stack: np.ndarray, axis: int = 0) -> tuple[np.ndarray, np.ndarray]:
+  """`mean_ci` of every column of `stack` at once: the means along `axis` and the
+  half-widths of their 95% CIs (NaN with a single sample), as the learning curves' bands."""
+  from scipy import stats
+
+  stack = np.asarray(stack, float)
+  n = stack.shape[axis]
+  mean = stack.mean(axis)
+  if n < 2:
+    return mean, np.full_like(mean, np.nan)
+  half = stats.t.ppf(0.975, n - 1) * stack.std(axis, ddof=1) / math.sqrt(n)
+  return mean, half
+
+
 def welch_p_value(a, b) -> float:
   """Two-sided p-value of Welch's t-test that two sets of scores have the same mean."""
   from scipy import stats
