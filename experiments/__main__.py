@@ -268,9 +268,10 @@ def main(argv: list[str] | None = None) -> int:
       print(path)
     return 0
 
-  from experiments import compat
+  from experiments import compat, noise
 
   try:
+    noise.silence()  # the known third-party messages a user cannot act on (experiments/noise.py)
     # One line, not a traceback from deep inside Brax, when MuJoCo and Brax do not fit.
     compat.check_physics()
     from experiments import study

@@ -22,6 +22,11 @@ from pathlib import Path
 import jax
 import numpy as np
 
+if __name__ == "__main__":
+  from experiments import noise
+
+  noise.silence()  # before the physics imports below (experiments/noise.py)
+
 from experiments import results, study
 from experiments.config import CHECKPOINT_FILE, CONFIG_FILE, method_spec
 from experiments.train import make_train

@@ -258,6 +258,9 @@ def main(argv: list[str] | None = None) -> int:
 
     print(write_report(args.dir))
     return 0
+  from experiments import noise
+
+  noise.silence()  # the known third-party messages a user cannot act on (experiments/noise.py)
   path = run(
     args.agent,
     args.task,
