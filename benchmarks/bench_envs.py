@@ -24,7 +24,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from experiments.compat import exit_if_unsupported
-from experiments.envs import BACKENDS, TASKS, make_env
+from experiments.config import BACKENDS, TASKS
+from experiments.envs import make_env
 
 BATCHES = (1, 16, 40, 128)
 

@@ -33,16 +33,13 @@ from etils import epath
 from flax import struct
 
 from experiments import compat
-from experiments.config import BACKENDS, DEFAULT_BACKENDS, TASKS, task_spec
+from experiments.config import BACKENDS, task_spec
 
 __all__ = [
-  "BACKENDS",
   "CARTPOLE_DT",
-  "DEFAULT_BACKENDS",
   "PYBULLET_BACKENDS",
   "PYBULLET_DT",
   "REBUILT_ENVS",
-  "TASKS",
   "CartPole",
   "DoublePendulum",
   "EnvState",

@@ -37,7 +37,7 @@ from experiments import distributions
 from experiments.config import LOG_FIELDS, SUMMED_LOG_FIELDS, AgentSpec, StudyConfig
 from experiments.envs import EnvState, EpisodicEnv, make_env
 
-__all__ = ["LOG_FIELDS", "AgentCarry", "StudyConfig", "Trainer", "agent_sharding", "make_train"]
+__all__ = ["AgentCarry", "Trainer", "agent_sharding", "make_train"]
 
 
 @struct.dataclass

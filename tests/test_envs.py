@@ -7,7 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from experiments.envs import BACKENDS, DEFAULT_BACKENDS, TASKS, make_env
+from experiments.config import BACKENDS, DEFAULT_BACKENDS, TASKS
+from experiments.envs import make_env
 
 
 def test_unknown_task_or_backend_lists_the_valid_ones():

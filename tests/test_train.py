@@ -8,8 +8,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from experiments.config import NetworkConfig, OptimizerConfig, TaskConfig
-from experiments.train import LOG_FIELDS, StudyConfig, make_train
+from experiments.config import LOG_FIELDS, NetworkConfig, OptimizerConfig, StudyConfig, TaskConfig
+from experiments.train import make_train
 
 TINY_NET = NetworkConfig(hidden_layers=1, hidden_units=8)
 
