@@ -7,8 +7,8 @@ rollout: the fraction of steps with a non-finite observation and the largest |ob
 It also runs the zero action on 16 envs and reports how often episodes terminate then
 (a physics glitch shows up as terminations with nothing pushing the system).
 
-  python benchmarks/bench_envs.py                      # everything (~30 min on 2 cores)
-  python benchmarks/bench_envs.py --tasks swingup --backends generalized,spring
+  python -m benchmarks.bench_envs                      # everything (~30 min on 2 cores)
+  python -m benchmarks.bench_envs --tasks swingup --backends generalized,spring
 """
 
 from __future__ import annotations
@@ -18,7 +18,6 @@ import datetime
 import platform
 import time
 
-import _repo  # noqa: F401  (the checkout's root on sys.path: experiments/ is not installed)
 import jax
 import jax.numpy as jnp
 import numpy as np

@@ -6,9 +6,9 @@ one jitted `lax.scan` (the in-scan case of bench_update.py). The soft update is 
 baseline. It also prints how many fusions the compiled scan body of the shipped
 `tsoft_incremental_update` has, against the soft update's.
 
-  python benchmarks/bench_reductions.py
-  XLA_FLAGS=--xla_cpu_experimental_ynn_fusion_type= python benchmarks/bench_reductions.py
-  taskset -c 0 python benchmarks/bench_reductions.py      # one core
+  python -m benchmarks.bench_reductions
+  XLA_FLAGS=--xla_cpu_experimental_ynn_fusion_type= python -m benchmarks.bench_reductions
+  taskset -c 0 python -m benchmarks.bench_reductions      # one core
 """
 
 from __future__ import annotations
@@ -23,10 +23,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-from bench_update import SCAN_STEPS, TAU, paper_tree, timed
 from jax import lax
 
 import tsoft_jax
+from benchmarks.bench_update import SCAN_STEPS, TAU, paper_tree, timed
 
 
 def per_leaf(diffs):

@@ -13,11 +13,11 @@ On one task (default Ant) with 40 agents (4 methods x 10 seeds), it measures:
   compile       seconds to compile the chunk;
 and where one step's time goes (each part alone, one device).
 
-  python benchmarks/bench_train.py [--task ant] [--seeds 10] [--steps 200] [--cpu-devices N]
-  python benchmarks/bench_train.py --scaling 8,40,160,640   # cost against the agent count
-  python benchmarks/bench_train.py --grid                   # the paper's full grid, per task
-  python benchmarks/bench_train.py --packed-state           # learning passes: pytree vs packed
-  python benchmarks/bench_train.py --gamma --seeds 4        # the policy's chi-square draw:
+  python -m benchmarks.bench_train [--task ant] [--seeds 10] [--steps 200] [--cpu-devices N]
+  python -m benchmarks.bench_train --scaling 8,40,160,640   # cost against the agent count
+  python -m benchmarks.bench_train --grid                   # the paper's full grid, per task
+  python -m benchmarks.bench_train --packed-state           # learning passes: pytree vs packed
+  python -m benchmarks.bench_train --gamma --seeds 4        # the policy's chi-square draw:
                                                             # standard_gamma vs jax.random.gamma
 
 Before JAX starts it sets the CPU flags the CLI sets (experiments/xla_flags.py), with
@@ -28,8 +28,6 @@ Before JAX starts it sets the CPU flags the CLI sets (experiments/xla_flags.py),
 from __future__ import annotations
 
 import sys
-
-import _repo  # noqa: F401  (the checkout's root on sys.path: experiments/ is not installed)
 
 
 def _early_cpu_flags(argv: list[str]) -> None:
@@ -58,8 +56,8 @@ from pathlib import Path  # noqa: E402
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-from bench_update import timed, timed_chunk  # noqa: E402
 
+from benchmarks.bench_update import timed, timed_chunk  # noqa: E402
 from experiments.compat import exit_if_unsupported  # noqa: E402
 from experiments.config import TASK_EPISODES, StudyConfig, TaskConfig  # noqa: E402
 from experiments.study import resolved  # noqa: E402

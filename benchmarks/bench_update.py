@@ -13,8 +13,8 @@ For each it prints the median time per update, the t-soft / soft ratio, and the 
 bandwidth (the least bytes each must move: soft 3 array passes, t-soft 5) next to a copy
 bandwidth (an elementwise negate of the carried tree, 2 passes) measured in the same run.
 
-  python benchmarks/bench_update.py            # all cases
-  python benchmarks/bench_update.py --quick    # small cases only, fewer repetitions
+  python -m benchmarks.bench_update            # all cases
+  python -m benchmarks.bench_update --quick    # small cases only, fewer repetitions
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@ in one `lax.scan`), interleaved in one process, `--runs` times each, on the tree
 `bench_update.py`. It checks that a change did not slow the pytree path (the machine is
 noisy: compare the spread of the runs).
 
-  python benchmarks/bench_update_vs_rev.py [--rev REV] [--runs 4]
+  python -m benchmarks.bench_update_vs_rev [--rev REV] [--runs 4]
 """
 
 from __future__ import annotations
@@ -21,10 +21,8 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
-sys.path.insert(0, str(Path(__file__).parent))
-import bench_update as bench
-
 import tsoft_jax
+from benchmarks import bench_update as bench
 
 
 def load_revision(rev: str):

@@ -8,9 +8,9 @@ It sets the CLI's CPU flags (experiments/xla_flags.py) unless XLA_FLAGS names th
 variants of benchmarks/RESULTS.md are, e.g.:
 
   NO_REGION=--xla_cpu_copy_insertion_use_region_analysis=false
-  XLA_FLAGS="--xla_force_host_platform_device_count=1 $NO_REGION" python benchmarks/profile_train.py
-  XLA_FLAGS="$NO_REGION" python benchmarks/profile_train.py      # one device per core
-  python benchmarks/profile_train.py                             # the CLI's flags
+  XLA_FLAGS="--xla_force_host_platform_device_count=1 $NO_REGION" python -m benchmarks.profile_train
+  XLA_FLAGS="$NO_REGION" python -m benchmarks.profile_train      # one device per core
+  python -m benchmarks.profile_train                             # the CLI's flags
 
 and for an older revision, from a worktree of it: `python /path/to/this/profile_train.py`.
 """
@@ -22,10 +22,8 @@ import re
 import sys
 import time
 
-import _repo  # noqa: F401  (the checkout's root on sys.path: experiments/ is not installed)
-
-# Run from another worktree, that worktree's experiments/ is what it profiles.
-sys.path.insert(0, os.getcwd())
+# Run as `python -m benchmarks.profile_train` from another worktree's root, that worktree's
+# experiments/ is what it profiles (the current folder comes first on the path).
 
 if __name__ == "__main__":
   try:
@@ -36,8 +34,8 @@ if __name__ == "__main__":
     apply_cpu_flags()
 
 import jax
-from bench_update import timed_chunk
 
+from benchmarks.bench_update import timed_chunk
 from experiments.compat import exit_if_unsupported
 from experiments.config import StudyConfig, TaskConfig
 from experiments.study import resolved

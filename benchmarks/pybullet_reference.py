@@ -4,7 +4,7 @@ Run with `--pybullet` in a scratch virtual environment that has PyBullet (not a 
 dependency):
 
   python3 -m venv /tmp/pyb && /tmp/pyb/bin/pip install pybullet==3.2.7 gym==0.23.1 "setuptools<70"
-  /tmp/pyb/bin/python benchmarks/pybullet_reference.py --pybullet /tmp/pybullet.json
+  /tmp/pyb/bin/python -m benchmarks.pybullet_reference --pybullet /tmp/pybullet.json
 
 It records, for seeds 0-7 of InvertedPendulumSwingupBulletEnv-v0 and
 InvertedDoublePendulumBulletEnv-v0: the reset angles PyBullet drew, the velocity change after
@@ -14,7 +14,7 @@ For CartPoleContinuousBulletEnv-v0: the reset state, the observation after one s
 and the steps until done (and the 10th observation) under 10 sin(0.2 t) N, 0 N and +10 N.
 Then, in the project's environment,
 
-  python benchmarks/pybullet_reference.py --compare /tmp/pybullet.json [--backend generalized]
+  python -m benchmarks.pybullet_reference --compare /tmp/pybullet.json [--backend generalized]
 
 replays the same starts through `experiments.envs.make_env` and prints both side by side.
 """
@@ -24,8 +24,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-
-import _repo  # noqa: F401  (the checkout's root on sys.path: experiments/ is not installed)
 
 SWINGUP, DOUBLE = "InvertedPendulumSwingupBulletEnv-v0", "InvertedDoublePendulumBulletEnv-v0"
 CARTPOLE = "CartPoleContinuousBulletEnv-v0"

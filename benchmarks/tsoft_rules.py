@@ -11,7 +11,7 @@ sigma^2 warm start: the default), "alg1" (Alg. 1's initialisation, sigma^2 from 
 prints a table (the lag / soft's lag from update 100, max and median; mean tau_i / tau after
 2 / tau updates; the 5-95% range of tau_i) and draws docs/tsoft_rules.png.
 
-  python benchmarks/tsoft_rules.py [--out docs/tsoft_rules.png]
+  python -m benchmarks.tsoft_rules [--out docs/tsoft_rules.png]
 """
 
 from __future__ import annotations
@@ -19,18 +19,15 @@ from __future__ import annotations
 import argparse
 import datetime
 import platform
-import sys
 from pathlib import Path
 
 import jax
 import numpy as np
 
+import tsoft_jax
+from tests.streams import Stream, follow  # the streams the property tests check
+
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "tests"))  # the streams the property tests check
-
-from streams import Stream, follow  # noqa: E402
-
-import tsoft_jax  # noqa: E402
 
 SCENARIOS = {
   "drift, tau = 0.005": (Stream(lr=3e-4, drift=0.3), 0.005, 5000),

@@ -38,7 +38,7 @@ def standard_gamma(key: jax.Array, alpha: jax.Array) -> jax.Array:
   `jax.random.gamma` lowers a batch of draws (an array alpha, or any call under `vmap`) as
   one vectorised Marsaglia-Tsang loop, and on XLA:CPU (jax 0.10.2) that loop can run
   forever: it stopped Ant's 1,500-episode study at agent step 751,882, and three of that
-  step's (key, alpha) pairs reproduce it (`docs/repro/gamma_vmap_hang.py`). Here every draw
+  step's (key, alpha) pairs reproduce it (`tests/gamma_vmap_hang.py`). Here every draw
   runs the unbatched loop (`lax.map`, also under `vmap`). For a scalar alpha the draw is
   `jax.random.gamma(key, alpha)`'s, bit for bit, batched or not; for an array alpha the key
   is split into one key per element first (other values than `jax.random.gamma`'s, from the

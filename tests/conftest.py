@@ -2,16 +2,9 @@
 
 import os
 import shutil
-import sys
 import tempfile
-from pathlib import Path
 
 import pytest
-
-# The helper modules beside the tests (streams.py, record_mdrl_trajectory.py) import by name
-# (pytest's importlib mode puts no test folder on sys.path).
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
 
 _SESSION_CACHE: list[str] = []
 

@@ -5,19 +5,15 @@ from 1e-8 (its only rule); 0.4 names it `RULES["mdrl"]`. `trajectory(**rule)` ru
 three leaves of different scales (a random walk with occasional jumps) through 300 updates at
 tau 0.5 and 0.05, nu 1, as a pytree and packed, and returns every update's tau_i, sigma^2_i,
 W_i and the targets' sums. The JSON was written at the 0.3.0 commit (which took no rule
-argument), from a worktree of it:
+argument), from a worktree of it (then as `python tests/record_mdrl_trajectory.py`; from the
+root of a checkout today, `python -m` puts that checkout's tsoft_jax first):
 
-  python tests/record_mdrl_trajectory.py > tests/data/mdrl_trajectory.json
+  python -m tests.record_mdrl_trajectory > tests/data/mdrl_trajectory.json
 """
 
 from __future__ import annotations
 
 import json
-import sys
-from pathlib import Path
-
-# Run as a script, this checkout's tsoft_jax first (not an installed one).
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import jax
 import jax.numpy as jnp

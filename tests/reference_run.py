@@ -6,7 +6,7 @@ episode log are all exercised), the four methods x 2 seeds, a small network, one
 the speed work of `bench_train.py` (per-agent auto-reset on every step, the divergence as
 its own pass over the networks and targets, autodiff's kernel gradients) -- with
 
-  python tests/reference_run.py > tests/data/reference_run.json
+  python -m tests.reference_run > tests/data/reference_run.json   (from the checkout's root)
 
 `test_reference_run.py` runs it again in-process (one device) and in a subprocess with the
 agents sharded over two CPU devices, and compares both with the recorded numbers.
@@ -16,14 +16,10 @@ from __future__ import annotations
 
 import json
 import sys
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-
-# Run as a script, only tests/ is on the path: experiments/ runs from the checkout.
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from experiments.config import AgentConfig, NetworkConfig, StudyConfig, TaskConfig, target_rule
 from experiments.study import resolved

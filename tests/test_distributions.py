@@ -11,9 +11,7 @@ import pytest
 from scipy import stats
 
 from experiments import distributions as D
-
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "docs" / "repro"))
-from gamma_vmap_hang import ALPHA, KEYS
+from tests.gamma_vmap_hang import ALPHA, KEYS
 
 
 def make(loc, scale, df):
@@ -80,11 +78,12 @@ def test_env_action_map():
 
 def test_gamma_draws_end_where_jax_random_gammas_batched_loop_does_not():
   # Three (key, alpha) pairs of Ant's study on which `vmap(jax.random.gamma)` never returns
-  # (XLA:CPU, jax 0.10.2; docs/repro/gamma_vmap_hang.py). In a subprocess with a time limit,
+  # (XLA:CPU, jax 0.10.2; tests/gamma_vmap_hang.py). In a subprocess with a time limit,
   # so that a regression fails instead of hanging the suite.
   code = (
-    "import sys; sys.path.insert(0, 'docs/repro'); import jax, jax.numpy as jnp, numpy as np;"
-    "from gamma_vmap_hang import KEYS, ALPHA; from experiments.distributions import standard_gamma;"
+    "import jax, jax.numpy as jnp, numpy as np;"
+    "from tests.gamma_vmap_hang import KEYS, ALPHA;"
+    "from experiments.distributions import standard_gamma;"
     "k, a = jnp.asarray(KEYS, jnp.uint32), jnp.asarray(ALPHA, jnp.float32);"
     "print(np.asarray(jax.jit(jax.vmap(standard_gamma))(k, a)).tolist())"
   )

@@ -1,7 +1,6 @@
 """The training program computes what it computed before its speed work, on one device and
 sharded over two (tests/reference_run.py says how the reference was recorded)."""
 
-import importlib.util
 import json
 import os
 import subprocess
@@ -12,16 +11,10 @@ import numpy as np
 import pytest
 
 from experiments.xla_flags import apply_cpu_flags, cpu_flags
+from tests import reference_run
 
 HERE = Path(__file__).parent
 RECORDED = json.loads((HERE / "data" / "reference_run.json").read_text())
-
-
-def _load_reference_module():
-  spec = importlib.util.spec_from_file_location("reference_run", HERE / "reference_run.py")
-  module = importlib.util.module_from_spec(spec)
-  spec.loader.exec_module(module)
-  return module
 
 
 # The CPU's vector width changes XLA:CPU's rounding: the recording machine's one-device run
@@ -43,7 +36,7 @@ def _assert_matches_recorded(run: dict, rtol: float = ONE_DEVICE_RTOL) -> None:
 
 
 def test_one_device_matches_the_recorded_run():
-  run = _load_reference_module().run()
+  run = reference_run.run()
   _assert_matches_recorded(run)
 
 
@@ -53,7 +46,7 @@ def test_agents_sharded_over_two_cpu_devices_match_the_recorded_run():
   env.pop("XLA_FLAGS", None)
   apply_cpu_flags(env, cores=2)
   out = subprocess.run(
-    [sys.executable, str(HERE / "reference_run.py"), "--sharded"],
+    [sys.executable, "-m", "tests.reference_run", "--sharded"],
     capture_output=True,
     text=True,
     env=env,

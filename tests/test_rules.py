@@ -15,9 +15,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from streams import Stream, follow
 
 import tsoft_jax
+from tests.streams import Stream, follow
 
 DEFAULT = {"eps": 0.0, "warm_start": True}  # what the library does without arguments
 FORMS = [False, True]  # pytree, packed
@@ -94,7 +94,7 @@ def test_a_jump_of_100x_is_rejected_while_the_leaf_beside_follows(scale, packed)
 def test_the_mdrl_rule_still_gives_tsoft_jax_0_3s_trajectory():
   # Recorded with tsoft_jax 0.3.0 (eps = 1e-8 in the ratio, sigma^2 from 1e-8) by
   # tests/record_mdrl_trajectory.py; the same stream through RULES["mdrl"] today.
-  from record_mdrl_trajectory import trajectory
+  from tests.record_mdrl_trajectory import trajectory
 
   # Recorded on an Intel Xeon VM; XLA:CPU rounds a little differently on other CPUs (the AMD
   # EPYC VM of 2026-12-18: 32% of the values differ, by at most 3.9e-5 relative, after 300

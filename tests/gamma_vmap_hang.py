@@ -1,10 +1,10 @@
 """`jax.random.gamma` under `vmap` that never returns (jax/jaxlib 0.10.2, XLA:CPU).
 
-    python docs/repro/gamma_vmap_hang.py vmap   # hangs (kill it)
-    python docs/repro/gamma_vmap_hang.py map    # the same draws one by one: returns at once
-    python docs/repro/gamma_vmap_hang.py one    # each lane alone under vmap: returns at once
-    python docs/repro/gamma_vmap_hang.py capped 0,0,0   # capped at 2 iterations: still hangs
-    XLA_FLAGS=--xla_cpu_use_fusion_emitters=false python docs/repro/gamma_vmap_hang.py vmap
+    python -m tests.gamma_vmap_hang vmap   # hangs (kill it)
+    python -m tests.gamma_vmap_hang map    # the same draws one by one: returns at once
+    python -m tests.gamma_vmap_hang one    # each lane alone under vmap: returns at once
+    python -m tests.gamma_vmap_hang capped 0,0,0   # capped at 2 iterations: still hangs
+    XLA_FLAGS=--xla_cpu_use_fusion_emitters=false python -m tests.gamma_vmap_hang vmap
                                                  # returns, with map's values
 
 The three (key, alpha) pairs are the chi-square draws of t-soft's Ant study (seeds 0-3 x

@@ -1,8 +1,8 @@
 """The numbers of claim (b) on Ant that `python -m experiments report` does not print.
 
-    PYTHONPATH=. python docs/analysis/ant_claim_b.py results/2026-12-16/paper_budgets/ant
+    python -m experiments.results.ant_claim_b results/2026-12-16/paper_budgets/ant
 
-(`PYTHONPATH=.`: `experiments/` runs from the checkout and is not installed.)
+(from the checkout's root: `experiments/` runs from the checkout and is not installed.)
 
 From the study's episodes.csv: each agent's drop from the peak of its learning curve
 (`experiments.results.report.late_learning`, as the report's late-learning table), the pairwise

@@ -1,0 +1,1 @@
+"""Benchmark scripts: run each from the checkout's root as `python -m benchmarks.NAME`."""
