@@ -8,7 +8,6 @@ import chex
 import jax
 import numpy as np
 import pytest
-from test_agent import setup
 
 from experiments import agent as A
 from experiments import selection
@@ -19,6 +18,7 @@ from experiments.config import (
   TaskConfig,
   method_spec,
 )
+from tests.test_agent import setup
 
 
 def test_method_names_with_overrides():
