@@ -109,25 +109,44 @@ def rate_share_lines(study: Path) -> list[str]:
 
 def shared_start(a: Path, b: Path) -> str:
   """How far two studies' agents (same method and seed) run alike: identical returns and
-  lengths in every episode of the shorter run, and identical first episodes."""
+  lengths in every episode of the shorter run, identical first episodes, and for the agents
+  alike in returns and lengths the range of episodes whose other columns differ (rounding)."""
 
   def runs(study):
     out = {}
     for r in read_csv(study / EPISODES_FILE):
-      point = (int(r["episode"]), r["return"], r["length"])
-      out.setdefault((r["method"], r["seed"]), []).append(point)
-    return {k: [v[1:] for v in sorted(x)] for k, x in out.items()}
+      out.setdefault((r["method"], r["seed"]), []).append(r)
+    return {k: sorted(x, key=lambda r: int(r["episode"])) for k, x in out.items()}
 
   ra, rb = runs(a), runs(b)
   common = sorted(set(ra) & set(rb))
   if not common:
     return f"{a} and {b} share no agent (method, seed)."
-  whole = sum(ra[k][: len(rb[k])] == rb[k][: len(ra[k])] for k in common)
-  first = sum(ra[k][0] == rb[k][0] for k in common)
-  return (
-    f"{a} and {b}: of {len(common)} common agents, {whole} have identical returns and lengths"
-    f" over every episode of the shorter run, {first} an identical first episode."
+  key = lambda r: (r["return"], r["length"])
+  alike, others = [], []
+  for agent in common:
+    x, y = ra[agent], rb[agent]
+    n = min(len(x), len(y))
+    if [key(r) for r in x[:n]] == [key(r) for r in y[:n]]:
+      alike.append(agent)
+      columns = [c for c in x[0] if c not in ("task", "return", "length")]
+      others.append(
+        sum(any(p[c] != q[c] for c in columns) for p, q in zip(x[:n], y[:n], strict=True))
+      )
+  first = sum(key(ra[k][0]) == key(rb[k][0]) for k in common)
+  method, seed = common[0]
+  text = (
+    f"{a} and {b}: of {len(common)} common agents, {len(alike)} have identical returns and"
+    f" lengths over every episode of the shorter run, {first} an identical first episode"
+    f" ({method}, seed {seed}: first returns {ra[common[0]][0]['return']} and"
+    f" {rb[common[0]][0]['return']})."
   )
+  if alike:
+    text += (
+      f" In those {len(alike)}, {min(others)}-{max(others)} episodes differ in another column"
+      " (divergence, tau_i or the trace decay)."
+    )
+  return text
 
 
 def audit(folders: list[Path]) -> str:
