@@ -11,28 +11,19 @@ from scipy import stats
 from experiments import __main__ as cli
 from experiments import results
 from experiments.config import LOG_FIELDS
+from tests.fake_studies import write_study
 
 SCORES = {"none": [0.0, 1.0, 2.0], "soft": [5.0, 6.0, 7.5], "t-soft": [8.0, 9.0, 9.5]}
 
 
 def fake_study(path, task, scores=SCORES, episodes=6, length=10):
-  path.mkdir(parents=True)
-  with open(path / "scores.csv", "w", newline="") as f:
-    writer = csv.writer(f)
-    writer.writerow(["task", "method", "seed", "test_median", "test_returns"])
-    for method, values in scores.items():
-      for seed, v in enumerate(values):
-        writer.writerow([task, method, seed, v, f"{v};{v}"])
-  rng = np.random.default_rng(0)
-  with open(path / "episodes.csv", "w", newline="") as f:
-    writer = csv.writer(f)
-    writer.writerow(results.EPISODE_COLUMNS)
-    for method, values in scores.items():
-      for seed in range(len(values)):
-        for e in range(episodes - seed):  # agents log different numbers of episodes
-          row = {name: rng.uniform(0.4, 0.6) for name in LOG_FIELDS}
-          row["length"] = length
-          writer.writerow([task, method, seed, e, *(row[n] for n in LOG_FIELDS)])
+  """Agents log different numbers of episodes (seed k: episodes - k), tau_i and the rest
+  uniform in (0.4, 0.6), every episode `length` steps."""
+
+  def row(m_index, method, seed, episode, rng):
+    return {**{name: rng.uniform(0.4, 0.6) for name in LOG_FIELDS}, "length": length}
+
+  write_study(path, task, scores, lambda seed: episodes - seed, row)
 
 
 def ant_text(text):

@@ -1,7 +1,5 @@
 """The figures draw what the CSVs hold: lines, bands and bars read back from matplotlib."""
 
-import csv
-
 import matplotlib.pyplot as plt
 import numpy as np
 import pytest
@@ -11,6 +9,7 @@ from experiments import results
 from experiments.config import FIGURE_FILES, LOG_FIELDS
 from experiments.results.figures import collection_figures, study_figures
 from experiments.results.stats import mean_ci, mean_ci_along
+from tests import fake_studies
 
 SCORES = {"none": [0.0, 1.0, 2.0], "soft": [5.0, 6.0, 7.5], "t-soft": [8.0, 9.0, 9.5]}
 EPISODES = 40  # a moving average of 2 episodes (1/20 of the episodes)
@@ -19,24 +18,17 @@ EPISODES = 40  # a moving average of 2 episodes (1/20 of the episodes)
 def write_study(path, task, scores=SCORES):
   """A study whose curves are known: return = 10 * seed + episode; divergence by method;
   t-soft's tau_i about 0.5, soft's 0.5, none's 1 (a copy)."""
-  path.mkdir(parents=True)
-  with open(path / "scores.csv", "w", newline="") as f:
-    writer = csv.writer(f)
-    writer.writerow(["task", "method", "seed", "test_median", "test_returns"])
-    for method, values in scores.items():
-      for seed, v in enumerate(values):
-        writer.writerow([task, method, seed, v, f"{v};{v}"])
-  rng = np.random.default_rng(0)
-  with open(path / "episodes.csv", "w", newline="") as f:
-    writer = csv.writer(f)
-    writer.writerow(results.EPISODE_COLUMNS)
-    for m_index, (method, values) in enumerate(scores.items()):
-      for seed in range(len(values)):
-        for e in range(EPISODES):
-          rate = {"none": 1.0, "soft": 0.5}.get(method)
-          row = {n: rate if rate is not None else rng.uniform(0.4, 0.6) for n in LOG_FIELDS}
-          row |= {"return": 10 * seed + e, "length": 10, "divergence": (m_index + 1) * 1e-6}
-          writer.writerow([task, method, seed, e, *(row[n] for n in LOG_FIELDS)])
+
+  def row(m_index, method, seed, episode, rng):
+    rate = {"none": 1.0, "soft": 0.5}.get(method)
+    values = {n: rate if rate is not None else rng.uniform(0.4, 0.6) for n in LOG_FIELDS}
+    return values | {
+      "return": 10 * seed + episode,
+      "length": 10,
+      "divergence": (m_index + 1) * 1e-6,
+    }
+
+  fake_studies.write_study(path, task, scores, lambda seed: EPISODES, row)
 
 
 def curves(path, column):

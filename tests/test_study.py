@@ -72,7 +72,12 @@ def test_cli_runs_a_tiny_study_end_to_end(tmp_path, capsys):
     assert f"| {method} | 2 | {mean:.2f} | ±{half:.2f} |" in summary, method
   commit, dirty = config["source"]["git_commit"], config["source"]["git_dirty"]
   changes = "with uncommitted changes" if dirty else "no uncommitted changes"
-  assert f"Code: commit {commit} ({changes}), tsoft_jax {tsoft_jax.__version__}." in summary
+  # ... and the machine and the start that config.json recorded.
+  machine = config["machine"]
+  code = (
+    f"Code: commit {commit} ({changes}), tsoft_jax {tsoft_jax.__version__}, on {machine['cpu']}"
+  )
+  assert code in summary and f"started {config['started']}." in summary
   # plot and report redraw from the CSVs; rerunning a finished study changes nothing.
   before = read(out / "scores.csv")
   assert cli.main(["plot", str(out)]) == 0 and cli.main(["report", str(out)]) == 0
