@@ -302,7 +302,7 @@ def learn(
 
   # 9. Both targets follow through tsoft_jax with the method's (n, tau, nu).
   n_updates = state.updates + 1
-  target, tsoft, measured = tsoft_jax.tsoft_periodic_update(
+  target, tsoft, measured = tsoft_jax.tsoft_periodic_update_with_diagnostics(
     params,
     state.target,
     state.tsoft,
@@ -312,7 +312,6 @@ def learn(
     method.nu,
     eps=agent.target_eps,
     warm_start=agent.target_warm_start,
-    return_diagnostics=True,
   )
   # The divergence after the update, from the update's diagnostics (on its inputs): per leaf,
   # theta - phi' = (1 - tau_i)(theta - phi), with the tau_i applied (0 on a step that does

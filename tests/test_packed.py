@@ -57,7 +57,8 @@ def assert_packed_matches(layout, packed_target, packed_state, target, state):
   chex.assert_trees_all_equal(as_tree.skipped, state.skipped)
 
 
-update = jax.jit(tsoft_jax.tsoft_incremental_update, static_argnames="return_diagnostics")
+update = jax.jit(tsoft_jax.tsoft_incremental_update)
+update_measured = jax.jit(tsoft_jax.tsoft_incremental_update_with_diagnostics)
 
 
 def run_both(online_seq, target, tau, nu, width=8):
@@ -67,9 +68,9 @@ def run_both(online_seq, target, tau, nu, width=8):
   layout = packed.layout
   packed_state = tsoft_jax.init_tsoft_state(packed, tau)
   for online in online_seq:
-    target, state, diag = update(online, target, state, tau, nu, return_diagnostics=True)
-    packed, packed_state, packed_diag = update(
-      layout.pack(online), packed, packed_state, tau, nu, return_diagnostics=True
+    target, state, diag = update_measured(online, target, state, tau, nu)
+    packed, packed_state, packed_diag = update_measured(
+      layout.pack(online), packed, packed_state, tau, nu
     )
     assert_packed_matches(layout, packed, packed_state, target, state)
     for mine, theirs in zip(packed_diag, diag, strict=True):
@@ -222,8 +223,8 @@ def test_packed_periodic_diagnostics_every_step():
   packed = tsoft_jax.pack(target, width=8)
   online = packed.layout.pack(drift(target, key))
   state = tsoft_jax.init_tsoft_state(packed, 1.0)
-  kept, _, diag = tsoft_jax.tsoft_periodic_update(
-    online, packed, state, 1, 3, 1.0, math.inf, return_diagnostics=True
+  kept, _, diag = tsoft_jax.tsoft_periodic_update_with_diagnostics(
+    online, packed, state, 1, 3, 1.0, math.inf
   )
   chex.assert_trees_all_equal(kept.buffer, packed.buffer)
   expected = jnp.mean(jnp.abs(online.unpack()["dense"]["kernel"] - target["dense"]["kernel"]))

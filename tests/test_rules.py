@@ -142,11 +142,11 @@ def test_the_applied_rate_is_in_the_diagnostics_and_zero_when_skipped(packed):
   if packed:
     online, target = tsoft_jax.pack(online), tsoft_jax.pack(target)
   state = tsoft_jax.init_tsoft_state(target, 0.5)
-  _, new_state, diag = tsoft_jax.tsoft_periodic_update(
-    online, target, state, 0, 2, 0.5, 1.0, return_diagnostics=True
+  _, new_state, diag = tsoft_jax.tsoft_periodic_update_with_diagnostics(
+    online, target, state, 0, 2, 0.5, 1.0
   )
-  _, _, kept = tsoft_jax.tsoft_periodic_update(
-    online, target, state, 1, 2, 0.5, 1.0, return_diagnostics=True
+  _, _, kept = tsoft_jax.tsoft_periodic_update_with_diagnostics(
+    online, target, state, 1, 2, 0.5, 1.0
   )
   if packed:
     layout = online.layout

@@ -149,6 +149,37 @@ def test_jit_equals_no_jit():
   chex.assert_trees_all_close(eager, jitted, rtol=1e-6, atol=1e-7)
 
 
+@pytest.mark.parametrize("packed", [False, True])
+def test_the_diagnostics_siblings_update_as_the_plain_functions_do(packed):
+  """One return type each: the plain updates give (target, state), the siblings add the
+  measurements, and the target and state agree bit for bit (jitted, as users run them)."""
+  online = random_tree(jax.random.PRNGKey(0))
+  target = perturbed(online, jax.random.PRNGKey(1), 0.1)
+  if packed:
+    target = tsoft_jax.pack(target, width=4)
+    online = target.layout.pack(online)
+  state = tsoft_jax.init_tsoft_state(target, 0.3)
+  plain = jax.jit(tsoft_jax.tsoft_incremental_update)(online, target, state, 0.3, 2.0)
+  measured = jax.jit(tsoft_jax.tsoft_incremental_update_with_diagnostics)(
+    online, target, state, 0.3, 2.0
+  )
+  assert len(plain) == 2 and len(measured) == 3
+  assert isinstance(measured[2], tsoft_jax.LeafDiagnostics)
+  chex.assert_trees_all_equal(plain, measured[:2])
+  for step, updates in ((0, True), (1, False)):
+    periodic = tsoft_jax.tsoft_periodic_update(online, target, state, step, 2, 0.3, 2.0)
+    periodic_measured = tsoft_jax.tsoft_periodic_update_with_diagnostics(
+      online, target, state, step, 2, 0.3, 2.0
+    )
+    assert len(periodic) == 2 and len(periodic_measured) == 3
+    chex.assert_trees_all_equal(periodic, periodic_measured[:2])
+    chex.assert_trees_all_equal(periodic, plain if updates else (target, state))
+    # What was measured does not depend on whether the step updates; the rate applied does.
+    chex.assert_trees_all_equal(periodic_measured[2].delta2, measured[2].delta2)
+    rates = jax.tree.leaves(periodic_measured[2].rate)
+    assert all(bool(jnp.all(r > 0)) == updates for r in rates if jnp.size(r))
+
+
 def test_vmap_over_seeds_equals_a_loop():
   seeds = jnp.arange(5)
 

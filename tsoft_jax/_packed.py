@@ -22,7 +22,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from tsoft_jax import _validation
+from tsoft_jax import _rule, _tree, _validation
+from tsoft_jax._rule import STAT_DTYPE
 from tsoft_jax._types import LeafDiagnostics, PackedTSoftState, TSoftState
 
 DEFAULT_WIDTH = 128  # SIMD- and cache-line-friendly, and the TPU lane width.
@@ -70,10 +71,10 @@ class PackedLayout:
     if int(width) != width or width < 1:
       raise ValueError(f"width must be a positive integer, got {width}")
     width = int(width)
-    flat, treedef = jax.tree.flatten(tree, is_leaf=_validation.is_none)
+    flat, treedef = jax.tree.flatten(tree, is_leaf=_tree.is_none)
     paths, shapes, dtypes, starts, counts, none_mask = [], [], [], [], [], []
     row = 0
-    for (path, _), leaf in zip(_validation.leaves_with_paths(tree), flat, strict=True):
+    for (path, _), leaf in zip(_tree.leaves_with_paths(tree), flat, strict=True):
       none_mask.append(leaf is None)
       if leaf is None:
         continue
@@ -182,10 +183,10 @@ class PackedLayout:
     return jax.tree.unflatten(self.treedef, [None if n else next(it) for n in self.none_mask])
 
   def _packed_leaves(self, tree: chex.ArrayTree) -> list[Any]:
-    treedef = jax.tree.structure(tree, is_leaf=_validation.is_none)
+    treedef = jax.tree.structure(tree, is_leaf=_tree.is_none)
     if treedef != self.treedef:
       raise ValueError(f"tree structure {treedef} does not match the layout's {self.treedef}")
-    flat = [x for x in jax.tree.leaves(tree, is_leaf=_validation.is_none) if x is not None]
+    flat = [x for x in jax.tree.leaves(tree, is_leaf=_tree.is_none) if x is not None]
     for path, leaf, shape in zip(self.paths, flat, self.shapes, strict=True):
       if tuple(np.shape(leaf)) != shape:
         raise ValueError(
@@ -210,7 +211,7 @@ class PackedLayout:
     """The pytree `TSoftState` of a tree of this layout as a `PackedTSoftState`."""
 
     def from_tree(field: Any) -> jax.Array:
-      leaves = [x for x in jax.tree.leaves(field, is_leaf=_validation.is_none) if x is not None]
+      leaves = [x for x in jax.tree.leaves(field, is_leaf=_tree.is_none) if x is not None]
       if len(leaves) != self.num_leaves:
         raise ValueError(f"state has {len(leaves)} leaves, the layout {self.num_leaves}")
       return jnp.stack([jnp.asarray(x) for x in leaves], axis=-1)
@@ -285,3 +286,94 @@ def network_divergence(layout: PackedLayout, diagnostics: LeafDiagnostics) -> ja
   total = jnp.maximum(jnp.sum(sizes), 1.0)
   per_leaf = jnp.where(sizes > 0, diagnostics.mean_abs_diff, 0.0)
   return jnp.sum(per_leaf * sizes, axis=-1) / total
+
+
+def init_packed_tsoft_state(
+  layout: PackedLayout, tau: chex.Numeric, *, sigma2_init: float = 1e-8
+) -> PackedTSoftState:
+  """`init_tsoft_state` for a packed tree: vectors over `layout`'s leaves."""
+  _validation.check_tau(tau)
+  tau = jnp.asarray(tau, STAT_DTYPE)
+  n = layout.num_leaves
+  return PackedTSoftState(
+    weight_sum=jnp.full((n,), (1.0 - tau) / tau, STAT_DTYPE),
+    sigma2=jnp.full((n,), sigma2_init, STAT_DTYPE),
+    rate=jnp.full((n,), tau, STAT_DTYPE),
+    skipped=jnp.zeros((n,), jnp.int32),
+    count=jnp.zeros((n,), jnp.int32),
+  )
+
+
+def packed_update(
+  online: PackedTree,
+  target: PackedTree,
+  state: PackedTSoftState,
+  rule: _rule.Rule,
+  with_diagnostics: bool,
+) -> tuple[PackedTree, PackedTSoftState, LeafDiagnostics | None]:
+  """The t-soft update of packed trees: one reduction and one elementwise pass.
+
+  The kernel behind `tsoft_incremental_update` on `PackedTree`s (the checks of its
+  inputs are here; the rule's scalars are checked by the caller).
+  """
+  if not (isinstance(online, PackedTree) and isinstance(target, PackedTree)):
+    raise TypeError(
+      "online and target must both be PackedTree or both be ordinary pytrees, got "
+      f"{type(online).__name__} and {type(target).__name__}"
+    )
+  if online.layout != target.layout:
+    raise ValueError("online and target are packed with different layouts")
+  if not isinstance(state, PackedTSoftState):
+    raise TypeError(
+      f"a packed update needs a PackedTSoftState (init_tsoft_state(packed, tau)), "
+      f"got {type(state).__name__}"
+    )
+  layout = target.layout
+  n = layout.num_leaves
+  for name, buf in (("online", online.buffer), ("target", target.buffer)):
+    if jnp.shape(buf) != layout.shape:
+      raise ValueError(
+        f"{name} buffer has shape {jnp.shape(buf)}, the layout {layout.shape}; "
+        "jax.vmap over leading (batch) axes"
+      )
+    _validation.check_float_leaf("(packed buffer)", name, buf)
+  for name, field in zip(PackedTSoftState._fields, state, strict=True):
+    if jnp.shape(field) != (n,):
+      raise ValueError(
+        f"state.{name} has shape {jnp.shape(field)}, expected ({n},) for this layout; "
+        "jax.vmap over leading (batch) axes"
+      )
+
+  target_dtype = jnp.result_type(target.buffer)
+  compute = jnp.promote_types(target_dtype, STAT_DTYPE)
+  theta = jnp.asarray(online.buffer).astype(compute)
+  phi = jnp.asarray(target.buffer).astype(compute)
+  sizes = np.asarray(layout.sizes, np.float64)
+  row_leaf = layout.row_leaf()
+  inv_size = jnp.asarray(1.0 / np.maximum(sizes, 1.0), compute)
+
+  def leaf_means(elementwise):
+    # One reduction over both buffers gives every row's sum (padding is zero in
+    # both, so it adds nothing); a segment sum over the rows gives every leaf's.
+    if not layout.rows:
+      return jnp.zeros((n,), STAT_DTYPE)
+    row_sums = jnp.sum(elementwise(theta - phi), axis=1)
+    leaf_sums = jax.ops.segment_sum(row_sums, row_leaf, n, indices_are_sorted=True)
+    return (leaf_sums * inv_size).astype(STAT_DTYPE)
+
+  delta2 = leaf_means(jnp.square)
+  # A second reduction over the same inputs, only when asked for (XLA:CPU does not
+  # fuse two reductions into one pass; RESULTS.md measures it).
+  mean_abs = leaf_means(jnp.abs) if with_diagnostics else None
+  applied, new_stats, take = _rule.leaf_rule(delta2, tuple(state), rule, jnp.asarray(sizes > 0))
+  if layout.rows:
+    # Each row takes its leaf's rate: the pytree update's blend, one column per row.
+    rate, keep = applied[row_leaf][:, None], take[row_leaf][:, None]
+    blended = _rule.blend(theta, phi, rate, keep, rule, target_dtype)
+  else:
+    blended = target.buffer
+  return (
+    PackedTree(blended, layout),
+    PackedTSoftState(*new_stats),
+    LeafDiagnostics(delta2, mean_abs, applied) if with_diagnostics else None,
+  )

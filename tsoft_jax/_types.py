@@ -50,7 +50,7 @@ class PackedTSoftState(NamedTuple):
 
 
 class LeafDiagnostics(NamedTuple):
-  """What an update measured on its inputs, per leaf (`return_diagnostics=True`).
+  """What an update measured on its inputs, per leaf (the `..._with_diagnostics` updates).
 
   For the pytree update each field has the parameters' structure (one scalar per
   leaf); for the packed update it is a vector over the packed leaves. Delta^2_i is

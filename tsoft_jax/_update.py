@@ -9,21 +9,16 @@ scale sigma_i) and grows when it stays close.
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from typing import Any
 
 import chex
 import jax
 import jax.numpy as jnp
-import numpy as np
 
-from tsoft_jax import _validation
-from tsoft_jax._packed import PackedLayout, PackedTree
+from tsoft_jax import _rule, _tree, _validation
+from tsoft_jax._packed import PackedTree, init_packed_tsoft_state, packed_update
+from tsoft_jax._rule import STAT_DTYPE
 from tsoft_jax._types import LeafDiagnostics, PackedTSoftState, TSoftState
-
-_STAT_DTYPE = jnp.float32
-_TINY = float(jnp.finfo(_STAT_DTYPE).tiny)  # the smallest normal float32
-_HUGE = float(jnp.finfo(_STAT_DTYPE).max)
-_COUNT_CAP = 2**30  # k_i stops counting there (its floor 1/(k+1) is long gone)
 
 # The rules, by name: keyword arguments of `tsoft_incremental_update`.
 RULES: dict[str, dict[str, Any]] = {
@@ -70,10 +65,10 @@ def init_tsoft_state(
   _validation.check_tau(tau)
   if isinstance(params, PackedTree):
     return init_packed_tsoft_state(params.layout, tau, sigma2_init=sigma2_init)
-  for path, leaf in _validation.leaves_with_paths(params):
+  for path, leaf in _tree.leaves_with_paths(params):
     if leaf is not None:
       _validation.check_float_leaf(path, "params", leaf)
-  tau = jnp.asarray(tau, _STAT_DTYPE)
+  tau = jnp.asarray(tau, STAT_DTYPE)
 
   def per_leaf(value):
     # A copy per leaf: leaves sharing one buffer could not be donated
@@ -81,61 +76,15 @@ def init_tsoft_state(
     def make(leaf):
       return None if leaf is None else jnp.array(value, copy=True)
 
-    return jax.tree.map(make, params, is_leaf=_validation.is_none)
+    return jax.tree.map(make, params, is_leaf=_tree.is_none)
 
   return TSoftState(
     weight_sum=per_leaf((1.0 - tau) / tau),
-    sigma2=per_leaf(jnp.asarray(sigma2_init, _STAT_DTYPE)),
+    sigma2=per_leaf(jnp.asarray(sigma2_init, STAT_DTYPE)),
     rate=per_leaf(tau),
     skipped=per_leaf(jnp.zeros((), jnp.int32)),
     count=per_leaf(jnp.zeros((), jnp.int32)),
   )
-
-
-def _rates(
-  delta2: jax.Array,
-  weight_sum: jax.Array,
-  sigma2: jax.Array,
-  count: jax.Array,
-  tau: jax.Array,
-  inv_nu: jax.Array,
-  eps: jax.Array,
-  warm: jax.Array,
-) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
-  """tau_i and the new sigma^2_i, W_i and k_i from Delta^2_i (eqs. 8, 10-12).
-
-  w_i = (nu + 1) / (nu + x) is written as (1 + 1/nu) / (1 + x/nu), which is
-  finite at nu = inf and gives w_i = 1 exactly there. x = Delta^2 / (sigma^2 + eps)
-  is kept finite: its divisor is at least the smallest normal float and x at most
-  the largest float, so 0/0, an underflowed sigma^2 and Inf give no NaN.
-
-  The warm start (`warm`): sigma^2_i restarts from Delta^2_i when k_i = 0 (the first
-  move of the leaf) or when it has underflowed, and its rate has a floor of
-  1 / (k_i + 1), so over its first updates it is the running mean of Delta^2_i
-  rather than an average that only grows by (1 + tau nu) per update while the
-  weights reject. A leaf that does not move (Delta^2_i = 0) gives no evidence of its
-  scale: W_i and sigma^2_i stay, and k_i starts again.
-  """
-  moved = delta2 > 0
-  restart = warm & moved & ((count == 0) | (sigma2 < _TINY))
-  sigma2 = jnp.where(restart, delta2, sigma2)
-  count = jnp.where(restart, 0, count)
-  x = jnp.minimum(delta2 / jnp.maximum(sigma2 + eps, _TINY), _HUGE)
-  weight = (1.0 + inv_nu) / (1.0 + x * inv_nu)
-  # W_i = 0 only when tau = 1: the hard update, whatever w_i (even w_i = 0).
-  rate = jnp.where(weight_sum > 0, weight / (weight_sum + weight), 1.0)
-  # At nu = inf, tau itself: w / (W + w) = 1 / (W + 1) can be an ulp off it (tau = 0.02,
-  # say), and then the soft update would not be Polyak averaging at tau to the bit.
-  rate = jnp.where(inv_nu == 0, tau, rate)
-  rate_sigma = tau * weight / (1.0 + inv_nu)
-  rate_sigma = jnp.where(warm, jnp.maximum(rate_sigma, 1.0 / (count + 1.0)), rate_sigma)
-  new_sigma2 = (1.0 - rate_sigma) * sigma2 + rate_sigma * delta2
-  new_weight_sum = (1.0 - tau) * (weight_sum + weight)
-  still = warm & ~moved
-  new_sigma2 = jnp.where(still, sigma2, new_sigma2)
-  new_weight_sum = jnp.where(still, weight_sum, new_weight_sum)
-  new_count = jnp.where(still, 0, jnp.minimum(count + 1, _COUNT_CAP))
-  return rate, new_sigma2, new_weight_sum, new_count
 
 
 def tsoft_incremental_update(
@@ -147,8 +96,7 @@ def tsoft_incremental_update(
   *,
   eps: chex.Numeric = 0.0,
   warm_start: chex.Numeric = True,
-  return_diagnostics: bool = False,
-) -> tuple[chex.ArrayTree, TSoftState] | tuple[chex.ArrayTree, TSoftState, LeafDiagnostics]:
+) -> tuple[chex.ArrayTree, TSoftState | PackedTSoftState]:
   """One t-soft update of a target network (Alg. 1, l. 9-16).
 
   For every leaf i (a weight or a bias of a layer)::
@@ -183,6 +131,10 @@ def tsoft_incremental_update(
   `online` and `target` may also be `PackedTree`s of one layout (with a
   `PackedTSoftState`): the same rule, computed by one reduction and one
   elementwise pass over the packed buffers.
+
+  It always returns `(new_target, new_state)`, as `optax.incremental_update` returns
+  one tree; `tsoft_incremental_update_with_diagnostics` is the same update that also
+  returns what it measured (tsoft_jax 0.4's `return_diagnostics=True`).
 
   Examples:
     >>> import jax.numpy as jnp
@@ -220,14 +172,9 @@ def tsoft_incremental_update(
     warm_start: the sigma^2 warm start (True) or Alg. 1's initialisation, sigma^2
       from `init_tsoft_state`'s `sigma2_init` (False). May be traced (a bool or
       a number, non-zero for True), so one program can run both.
-    return_diagnostics: also return the `LeafDiagnostics` (Delta^2_i and
-      mean |theta_i - phi_i| before the update, and the tau_i applied):
-      Delta^2_i is the update's own reduction, mean |theta_i - phi_i| a second
-      one over the same inputs.
 
   Returns:
-    `(new_target, new_state)`, or `(new_target, new_state, diagnostics)` with
-    `return_diagnostics=True`. A leaf whose online value is not finite keeps
+    `(new_target, new_state)`. A leaf whose online value is not finite keeps
     its target and statistics, and its `skipped` count grows by one.
 
   Raises:
@@ -242,53 +189,54 @@ def tsoft_incremental_update(
     Reinforcement Learning", Neural Networks 136, 2021
     (https://arxiv.org/abs/2008.10861).
   """
+  return _update(online, target, state, tau, nu, eps, warm_start, with_diagnostics=False)[:2]
+
+
+def tsoft_incremental_update_with_diagnostics(
+  online: chex.ArrayTree,
+  target: chex.ArrayTree,
+  state: TSoftState | PackedTSoftState,
+  tau: chex.Numeric,
+  nu: chex.Numeric,
+  *,
+  eps: chex.Numeric = 0.0,
+  warm_start: chex.Numeric = True,
+) -> tuple[chex.ArrayTree, TSoftState | PackedTSoftState, LeafDiagnostics]:
+  """`tsoft_incremental_update`, which also returns what it measured.
+
+  Examples:
+    >>> import jax.numpy as jnp
+    >>> import tsoft_jax
+    >>> online, target = {"w": jnp.ones(4)}, {"w": jnp.zeros(4)}
+    >>> state = tsoft_jax.init_tsoft_state(target, tau=0.5)
+    >>> _, _, measured = tsoft_jax.tsoft_incremental_update_with_diagnostics(
+    ...     online, target, state, tau=0.5, nu=float("inf"))
+    >>> float(measured.delta2["w"]), float(measured.rate["w"])
+    (1.0, 0.5)
+
+  Args:
+    online, target, state, tau, nu, eps, warm_start: as for
+      `tsoft_incremental_update`.
+
+  Returns:
+    `(new_target, new_state, diagnostics)`: the first two are those of
+    `tsoft_incremental_update` on the same inputs, bit for bit; `diagnostics` is a
+    `LeafDiagnostics` (Delta^2_i and mean |theta_i - phi_i| before the update, the
+    tau_i applied). Delta^2_i is the update's own reduction, mean |theta_i - phi_i| a
+    second one over the same inputs.
+  """
+  return _update(online, target, state, tau, nu, eps, warm_start, with_diagnostics=True)
+
+
+def _update(online, target, state, tau, nu, eps, warm_start, *, with_diagnostics):
   _validation.check_tau(tau)
   _validation.check_nu(nu)
   _validation.check_eps(eps)
   _validation.check_warm_start(warm_start)
-  rule = _Rule(
-    tau=jnp.asarray(tau, _STAT_DTYPE),
-    inv_nu=1.0 / jnp.asarray(nu, _STAT_DTYPE),
-    eps=jnp.asarray(eps, _STAT_DTYPE),
-    warm=jnp.asarray(warm_start).astype(bool),
-  )
+  rule = _rule.make_rule(tau, nu, eps, warm_start)
   if isinstance(online, PackedTree) or isinstance(target, PackedTree):
-    result = _packed_update(online, target, state, rule, return_diagnostics)
-  else:
-    result = _tree_update(online, target, state, rule, return_diagnostics)
-  return result if return_diagnostics else result[:2]
-
-
-class _Rule(NamedTuple):
-  """The traced scalars of one update's rule."""
-
-  tau: jax.Array
-  inv_nu: jax.Array
-  eps: jax.Array
-  warm: jax.Array
-
-
-def _leaf_rule(delta2, stats, rule: _Rule, updatable):
-  """The per-leaf scalar algebra on stacked vectors; `updatable` masks leaves out.
-
-  Returns the applied rates (0 where a leaf is skipped or masked), the new
-  statistics and whether each leaf's Delta^2 was finite.
-  """
-  weight_sum, sigma2, old_rate, skipped, count = stats
-  finite = jnp.isfinite(delta2)
-  take = finite & updatable
-  rate, sigma2_next, weight_sum_next, count_next = _rates(
-    jnp.where(finite, delta2, 0.0), weight_sum, sigma2, count, *rule
-  )
-  applied = jnp.where(take, rate, 0.0)
-  new_stats = (
-    jnp.where(take, weight_sum_next, weight_sum),
-    jnp.where(take, sigma2_next, sigma2),
-    jnp.where(take, rate, old_rate),
-    skipped + (~finite).astype(jnp.int32),
-    jnp.where(take, count_next, count),
-  )
-  return applied, new_stats, take
+    return packed_update(online, target, state, rule, with_diagnostics)
+  return _tree_update(online, target, state, rule, with_diagnostics)
 
 
 def _tree_update(online, target, state, rule, with_diagnostics):
@@ -298,10 +246,10 @@ def _tree_update(online, target, state, rule, with_diagnostics):
   for field, name in zip(state, TSoftState._fields, strict=True):
     _validation.check_same_structure(target, field, "target", f"state.{name}")
 
-  paths = [p for p, _ in _validation.leaves_with_paths(target)]
-  online_leaves = jax.tree.leaves(online, is_leaf=_validation.is_none)
-  target_leaves, treedef = jax.tree.flatten(target, is_leaf=_validation.is_none)
-  stat_leaves = [jax.tree.leaves(f, is_leaf=_validation.is_none) for f in state]
+  paths = [p for p, _ in _tree.leaves_with_paths(target)]
+  online_leaves = jax.tree.leaves(online, is_leaf=_tree.is_none)
+  target_leaves, treedef = jax.tree.flatten(target, is_leaf=_tree.is_none)
+  stat_leaves = [jax.tree.leaves(f, is_leaf=_tree.is_none) for f in state]
   for path, theta, phi in zip(paths, online_leaves, target_leaves, strict=True):
     _validation.check_leaf_pair(path, theta, phi)
 
@@ -309,7 +257,7 @@ def _tree_update(online, target, state, rule, with_diagnostics):
   active = [i for i, phi in enumerate(target_leaves) if phi is not None and jnp.size(phi) > 0]
   new_target = list(target_leaves)
   new_stats = [list(f) for f in stat_leaves]
-  delta2_leaves = [None if phi is None else jnp.zeros((), _STAT_DTYPE) for phi in target_leaves]
+  delta2_leaves = [None if phi is None else jnp.zeros((), STAT_DTYPE) for phi in target_leaves]
   abs_leaves = list(delta2_leaves)
   rate_leaves = list(delta2_leaves)
   if active:
@@ -318,26 +266,22 @@ def _tree_update(online, target, state, rule, with_diagnostics):
     # The per-leaf scalar algebra runs on stacked vectors: one small fused
     # kernel for all leaves instead of a dozen scalar kernels per leaf.
     delta2 = jnp.stack(
-      [jnp.mean(jnp.square(t - p)).astype(_STAT_DTYPE) for t, p in zip(thetas, phis, strict=True)]
+      [jnp.mean(jnp.square(t - p)).astype(STAT_DTYPE) for t, p in zip(thetas, phis, strict=True)]
     )
     stats = tuple(jnp.stack([jnp.asarray(f[i]) for i in active]) for f in stat_leaves)
-    applied, updated_stats, take = _leaf_rule(delta2, stats, rule, jnp.ones(delta2.shape, bool))
+    applied, updated_stats, take = _rule.leaf_rule(
+      delta2, stats, rule, jnp.ones(delta2.shape, bool)
+    )
     for k, i in enumerate(active):
       theta, phi = thetas[k], phis[k]
-      r = applied[k].astype(phi.dtype)
-      # The expression of optax.incremental_update, so nu = inf matches it to
-      # rounding; the select masks theta's NaN/Inf on a skipped leaf and, under the
-      # warm start, keeps an element that has not moved exactly (r theta + (1 - r)
-      # theta can round off theta; without it, the formula of tsoft_jax 0.3 as it was).
-      moved = take[k] & ((theta != phi) | ~rule.warm)
-      blended = jnp.where(moved, r * theta + (1.0 - r) * phi, phi)
-      new_target[i] = blended.astype(jnp.result_type(target_leaves[i]))
+      dtype = jnp.result_type(target_leaves[i])
+      new_target[i] = _rule.blend(theta, phi, applied[k], take[k], rule, dtype)
       for field, values in zip(new_stats, updated_stats, strict=True):
         field[i] = values[k]
       delta2_leaves[i] = delta2[k]
       rate_leaves[i] = applied[k]
       if with_diagnostics:
-        abs_leaves[i] = jnp.mean(jnp.abs(theta - phi)).astype(_STAT_DTYPE)
+        abs_leaves[i] = jnp.mean(jnp.abs(theta - phi)).astype(STAT_DTYPE)
 
   unflatten = lambda leaves: jax.tree.unflatten(treedef, leaves)
   diagnostics = None
@@ -348,91 +292,9 @@ def _tree_update(online, target, state, rule, with_diagnostics):
   return unflatten(new_target), TSoftState(*(unflatten(f) for f in new_stats)), diagnostics
 
 
-def _packed_update(online, target, state, rule, with_diagnostics):
-  if not (isinstance(online, PackedTree) and isinstance(target, PackedTree)):
-    raise TypeError(
-      "online and target must both be PackedTree or both be ordinary pytrees, got "
-      f"{type(online).__name__} and {type(target).__name__}"
-    )
-  if online.layout != target.layout:
-    raise ValueError("online and target are packed with different layouts")
-  if not isinstance(state, PackedTSoftState):
-    raise TypeError(
-      f"a packed update needs a PackedTSoftState (init_tsoft_state(packed, tau)), "
-      f"got {type(state).__name__}"
-    )
-  layout = target.layout
-  n = layout.num_leaves
-  for name, buf in (("online", online.buffer), ("target", target.buffer)):
-    if jnp.shape(buf) != layout.shape:
-      raise ValueError(
-        f"{name} buffer has shape {jnp.shape(buf)}, the layout {layout.shape}; "
-        "jax.vmap over leading (batch) axes"
-      )
-    _validation.check_float_leaf("(packed buffer)", name, buf)
-  for name, field in zip(PackedTSoftState._fields, state, strict=True):
-    if jnp.shape(field) != (n,):
-      raise ValueError(
-        f"state.{name} has shape {jnp.shape(field)}, expected ({n},) for this layout; "
-        "jax.vmap over leading (batch) axes"
-      )
-
-  target_dtype = jnp.result_type(target.buffer)
-  compute = jnp.promote_types(target_dtype, _STAT_DTYPE)
-  theta = jnp.asarray(online.buffer).astype(compute)
-  phi = jnp.asarray(target.buffer).astype(compute)
-  sizes = np.asarray(layout.sizes, np.float64)
-  row_leaf = layout.row_leaf()
-  inv_size = jnp.asarray(1.0 / np.maximum(sizes, 1.0), compute)
-
-  def leaf_means(elementwise):
-    # One reduction over both buffers gives every row's sum (padding is zero in
-    # both, so it adds nothing); a segment sum over the rows gives every leaf's.
-    if not layout.rows:
-      return jnp.zeros((n,), _STAT_DTYPE)
-    row_sums = jnp.sum(elementwise(theta - phi), axis=1)
-    leaf_sums = jax.ops.segment_sum(row_sums, row_leaf, n, indices_are_sorted=True)
-    return (leaf_sums * inv_size).astype(_STAT_DTYPE)
-
-  delta2 = leaf_means(jnp.square)
-  # A second reduction over the same inputs, only when asked for (XLA:CPU does not
-  # fuse two reductions into one pass; RESULTS.md measures it).
-  mean_abs = leaf_means(jnp.abs) if with_diagnostics else None
-  applied, new_stats, take = _leaf_rule(delta2, tuple(state), rule, jnp.asarray(sizes > 0))
-  if layout.rows:
-    r = applied.astype(compute)[row_leaf][:, None]
-    keep = take[row_leaf][:, None]
-    # As the pytree update: under the warm start an unmoved element stays exact.
-    moved = keep & ((theta != phi) | ~rule.warm)
-    blended = jnp.where(moved, r * theta + (1.0 - r) * phi, phi).astype(target_dtype)
-  else:
-    blended = target.buffer
-  return (
-    PackedTree(blended, layout),
-    PackedTSoftState(*new_stats),
-    LeafDiagnostics(delta2, mean_abs, applied) if with_diagnostics else None,
-  )
-
-
-def init_packed_tsoft_state(
-  layout: PackedLayout, tau: chex.Numeric, *, sigma2_init: float = 1e-8
-) -> PackedTSoftState:
-  """`init_tsoft_state` for a packed tree: vectors over `layout`'s leaves."""
-  _validation.check_tau(tau)
-  tau = jnp.asarray(tau, _STAT_DTYPE)
-  n = layout.num_leaves
-  return PackedTSoftState(
-    weight_sum=jnp.full((n,), (1.0 - tau) / tau, _STAT_DTYPE),
-    sigma2=jnp.full((n,), sigma2_init, _STAT_DTYPE),
-    rate=jnp.full((n,), tau, _STAT_DTYPE),
-    skipped=jnp.zeros((n,), jnp.int32),
-    count=jnp.zeros((n,), jnp.int32),
-  )
-
-
 def _compute_view(leaf: Any, target_leaf: Any) -> jax.Array:
   """`leaf` in the dtype the update is computed in: float32 or wider."""
-  dtype = jnp.promote_types(jnp.result_type(target_leaf), _STAT_DTYPE)
+  dtype = jnp.promote_types(jnp.result_type(target_leaf), STAT_DTYPE)
   return jnp.asarray(leaf).astype(dtype)
 
 
@@ -447,8 +309,7 @@ def tsoft_periodic_update(
   *,
   eps: chex.Numeric = 0.0,
   warm_start: chex.Numeric = True,
-  return_diagnostics: bool = False,
-) -> tuple[chex.ArrayTree, TSoftState] | tuple[chex.ArrayTree, TSoftState, LeafDiagnostics]:
+) -> tuple[chex.ArrayTree, TSoftState | PackedTSoftState]:
   """The t-soft update applied every `period` steps (the interval n, Alg. 1 l. 8).
 
   Updates when `step % period == 0` and otherwise returns `target` and
@@ -477,30 +338,53 @@ def tsoft_periodic_update(
     eps: the epsilon in eq. 8's ratio (0: the paper's rule; see
       `tsoft_incremental_update`).
     warm_start: the sigma^2 warm start (see `tsoft_incremental_update`).
-    return_diagnostics: also return the `LeafDiagnostics` of `online` against
-      `target`, measured on every step (also those that do not update); their
-      `rate` is the tau_i applied, 0 on a step that does not update.
 
   Returns:
-    `(new_target, new_state)`, or `(new_target, new_state, diagnostics)`.
-    Works on `PackedTree`s as `tsoft_incremental_update` does.
+    `(new_target, new_state)`. Works on `PackedTree`s as `tsoft_incremental_update`
+    does; `tsoft_periodic_update_with_diagnostics` also returns the measurements.
   """
+  args = (online, target, state, step, period, tau, nu, eps, warm_start)
+  return _periodic(*args, with_diagnostics=False)
+
+
+def tsoft_periodic_update_with_diagnostics(
+  online: chex.ArrayTree,
+  target: chex.ArrayTree,
+  state: TSoftState | PackedTSoftState,
+  step: chex.Numeric,
+  period: chex.Numeric,
+  tau: chex.Numeric,
+  nu: chex.Numeric,
+  *,
+  eps: chex.Numeric = 0.0,
+  warm_start: chex.Numeric = True,
+) -> tuple[chex.ArrayTree, TSoftState | PackedTSoftState, LeafDiagnostics]:
+  """`tsoft_periodic_update`, which also returns what it measured.
+
+  Args:
+    online, target, state, step, period, tau, nu, eps, warm_start: as for
+      `tsoft_periodic_update`.
+
+  Returns:
+    `(new_target, new_state, diagnostics)`: the `LeafDiagnostics` of `online`
+    against `target` are measured on every step (also those that do not update);
+    their `rate` is the tau_i applied, 0 on a step that does not update.
+  """
+  args = (online, target, state, step, period, tau, nu, eps, warm_start)
+  return _periodic(*args, with_diagnostics=True)
+
+
+def _periodic(online, target, state, step, period, tau, nu, eps, warm_start, *, with_diagnostics):
   _validation.check_period(period)
 
   def update():
-    return tsoft_incremental_update(
-      online,
-      target,
-      state,
-      tau,
-      nu,
-      eps=eps,
-      warm_start=warm_start,
-      return_diagnostics=return_diagnostics,
+    result = _update(
+      online, target, state, tau, nu, eps, warm_start, with_diagnostics=with_diagnostics
     )
+    return result if with_diagnostics else result[:2]
 
   def keep():
-    if not return_diagnostics:
+    if not with_diagnostics:
       return target, state
     # The update itself, for its measurements only (XLA drops the unused blend); nothing
     # is applied on this step.

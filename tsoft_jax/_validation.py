@@ -14,15 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-
-def is_none(x: Any) -> bool:
-  return x is None
-
-
-def leaves_with_paths(tree: Any) -> list[tuple[str, Any]]:
-  """Leaves of `tree` (None counts as a leaf) with their `keystr` paths."""
-  flat, _ = jax.tree_util.tree_flatten_with_path(tree, is_leaf=is_none)
-  return [(jax.tree_util.keystr(path), leaf) for path, leaf in flat]
+from tsoft_jax._tree import is_none, leaves_with_paths
 
 
 def check_same_structure(reference: Any, other: Any, ref_name: str, other_name: str) -> None:
