@@ -28,7 +28,7 @@ if __name__ == "__main__":
   apply_cpu_flags()
 
 import tsoft_jax
-from experiments.config import method_spec
+from experiments.config import config_from_dict, method_spec, parse_rule, split_methods
 
 # The README's default study: sized to finish within 10 minutes on a 2-core CPU (5 min measured).
 # Every other default is the config dataclasses' own (read from them below, not repeated).
@@ -73,7 +73,7 @@ def _non_negative_float(text: str) -> float:
 
 
 def _methods(text: str) -> tuple[str, ...]:
-  names = tuple(m.strip() for m in text.split(",") if m.strip())
+  names = split_methods(text)
   for name in names:
     try:
       method_spec(name)
@@ -84,11 +84,18 @@ def _methods(text: str) -> tuple[str, ...]:
   return names
 
 
+def _rule(text: str) -> str:
+  try:
+    parse_rule(text)
+  except ValueError as error:
+    raise argparse.ArgumentTypeError(str(error)) from None
+  return text.strip()
+
+
 def _study_args(p: argparse.ArgumentParser) -> None:
   from experiments.config import (
     BACKENDS,
     POLICY_REGULARIZERS,
-    TARGET_RULES,
     AgentConfig,
     NetworkConfig,
     StudyConfig,
@@ -115,10 +122,12 @@ def _study_args(p: argparse.ArgumentParser) -> None:
   p.add_argument("--test-episodes", type=_positive_int, default=study.test_episodes)
   p.add_argument("--policy-regularizer", choices=POLICY_REGULARIZERS,
                  default=agent.policy_regularizer)  # fmt: skip
-  p.add_argument("--target-rule", choices=TARGET_RULES, default="paper",
-                 help="t-soft's rule: paper (eq. 8 without epsilon, sigma^2 warm start; the"
-                 " default), alg1 (Alg. 1's initialisation), mdrl (the MDRL code's epsilon in"
-                 " the ratio, as the 2026-12-14 studies)")  # fmt: skip
+  p.add_argument("--target-rule", type=_rule, default=study.target_rule,
+                 help="t-soft's rule for the methods that do not name theirs: paper (eq. 8"
+                 " without epsilon, sigma^2 warm start; the default), alg1 (Alg. 1's"
+                 " initialisation), mdrl (the MDRL code's epsilon in the ratio, as the"
+                 " 2026-12-14 studies), or parts: 'eps=1e-20,warm=0'. A method names its own"
+                 " as t-soft[rule=mdrl]")  # fmt: skip
   p.add_argument("--target-eps", type=_non_negative_float, default=None,
                  help="t-soft's epsilon in the ratio of eq. 8 (default: the rule's; paper 0,"
                  " mdrl 1e-8)")  # fmt: skip
@@ -195,20 +204,22 @@ def _config(args, task: str, methods, episodes: int):
     methods=tuple(methods),
     seeds=args.seeds,
     network=NetworkConfig(hidden_layers=args.hidden_layers, hidden_units=args.hidden_units),
-    agent=AgentConfig(policy_regularizer=args.policy_regularizer, **_rule_fields(args)),
+    agent=AgentConfig(policy_regularizer=args.policy_regularizer),
     chunk_steps=args.chunk_steps,
     test_episodes=args.test_episodes,
     first_seed=args.first_seed,
+    target_rule=_rule_of(args),
   )
 
 
-def _rule_fields(args) -> dict:
-  from experiments.config import target_rule
+def _rule_of(args) -> str:
+  """`--target-rule`, with `--target-eps` as its last part (a study's default rule)."""
+  from experiments.config import parse_rule, rule_text
 
-  fields = target_rule(args.target_rule)
-  if args.target_eps is not None:
-    fields["target_eps"] = args.target_eps
-  return fields
+  if args.target_eps is None:
+    return args.target_rule
+  rule = parse_rule(f"{args.target_rule};eps={args.target_eps!r}")
+  return rule_text(rule["eps"], rule["warm_start"])
 
 
 def _finish(out_dir: Path) -> None:
@@ -278,7 +289,7 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.command == "run":
       if args.config is not None:
-        config = study.config_from_dict(json.loads(args.config.read_text())["study"])
+        config = config_from_dict(json.loads(args.config.read_text())["study"])
         out_dir = args.out or args.config.parent
       else:
         config = _config(args, args.task, args.methods, args.episodes)

@@ -300,7 +300,7 @@ def learn(
   if learning is not None:
     params = jax.tree.map(lambda new, old: jnp.where(learning, new, old), params, state.params)
 
-  # 9. Both targets follow through tsoft_jax with the method's (n, tau, nu).
+  # 9. Both targets follow through tsoft_jax with the method's (n, tau, nu) and rule.
   n_updates = state.updates + 1
   target, tsoft, measured = tsoft_jax.tsoft_periodic_update_with_diagnostics(
     params,
@@ -310,8 +310,8 @@ def learn(
     method.period,
     method.tau,
     method.nu,
-    eps=agent.target_eps,
-    warm_start=agent.target_warm_start,
+    eps=method.eps,
+    warm_start=method.warm_start,
   )
   # The divergence after the update, from the update's diagnostics (on its inputs): per leaf,
   # theta - phi' = (1 - tau_i)(theta - phi), with the tau_i applied (0 on a step that does
@@ -371,7 +371,7 @@ def agent_step(
     networks: the value and policy modules.
     optimizer: TLaProp (or any optax transformation) over {"value", "policy"}.
     agent: the hyper-parameters; floats may be traced.
-    method: the target update (n, tau, nu); may be traced.
+    method: the target update (n, tau, nu) and its rule (eps, warm start); may be traced.
     state: the agent before the step.
     transition: s_t, a_t (sampled from the target policy), r_t, the bootstrap value at
       s_{t+1} (from `look_ahead`) and flags.

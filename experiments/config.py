@@ -14,6 +14,8 @@ use `StudyConfig`, `LOG_FIELDS` and the output file names from here.
 from __future__ import annotations
 
 import dataclasses
+import functools
+import json
 import math
 import re
 from typing import NamedTuple
@@ -206,13 +208,9 @@ class AgentConfig:
     beta_td: the TD regularisation gain (on |delta|).
     policy_regularizer: "ppo-rpe" (docs/algorithm.md §4.4, a reconstruction) or "signed-clip"
       (the co-author's code).
-    target_eps: the epsilon in the t-soft update's ratio, w_i = (nu + 1) / (nu + Delta^2_i /
-      (sigma^2_i + eps)) (eq. 8): 0, the library's default, is the paper's rule; 1e-8 is the
-      MDRL code's, a floor under sigma^2_i that pins w_i at (nu + 1) / nu once Delta^2_i falls
-      far below it, as at this agent's step sizes (docs/reproduction.md, 2026-12-14).
-    target_warm_start: the t-soft update's sigma^2 warm start (the library's default), or
-      Alg. 1's initialisation (False; the MDRL code's and tsoft_jax 0.3's). `TARGET_RULES`
-      names the combinations. Traced per agent like `target_eps` (1.0 / 0.0).
+
+  The target update's rule is not here: it is part of each method
+  (`method_spec`, `StudyConfig.target_rule`).
   """
 
   gamma: float = 0.99
@@ -222,8 +220,6 @@ class AgentConfig:
   ppo_epsilon: float = 0.1
   beta_de: float = 0.01
   beta_td: float = 0.01
-  target_eps: float = tsoft_jax.RULES["paper"]["eps"]
-  target_warm_start: bool = tsoft_jax.RULES["paper"]["warm_start"]
   policy_regularizer: str = struct.field(pytree_node=False, default="ppo-rpe")
 
 
@@ -231,14 +227,64 @@ POLICY_REGULARIZERS = ("ppo-rpe", "signed-clip")
 # The t-soft rules by name (`tsoft_jax.RULES`): "paper" (the default), "alg1" (no warm start),
 # "mdrl" (the MDRL code's epsilon in the ratio, as the 2026-12-14 studies ran).
 TARGET_RULES = tuple(tsoft_jax.RULES)
+_RULE_KEYS = ("rule", "eps", "warm")
 
 
-def target_rule(name: str) -> dict:
-  """AgentConfig fields of a named t-soft rule: {"target_eps", "target_warm_start"}."""
-  if name not in tsoft_jax.RULES:
-    raise ValueError(f"unknown t-soft rule {name!r}; valid: {', '.join(TARGET_RULES)}")
-  rule = tsoft_jax.RULES[name]
-  return {"target_eps": rule["eps"], "target_warm_start": rule["warm_start"]}
+def _items(text: str) -> list[tuple[str, str]]:
+  """`key=value` items separated by `;` or `,` (a bare word is `rule=word`)."""
+  items = []
+  for item in filter(None, (i.strip() for i in re.split(r"[;,]", text))):
+    key, sep, value = item.partition("=")
+    items.append((key.strip(), value.strip()) if sep else ("rule", key.strip()))
+  return items
+
+
+def _apply_rule_item(update: tsoft_jax.TargetUpdateConfig, key: str, value: str, where: str):
+  """`update` with one rule item applied: rule=NAME, eps=X (>= 0) or warm=0/1."""
+  if key == "rule":
+    if value not in tsoft_jax.RULES:
+      raise ValueError(
+        f"unknown t-soft rule {value!r} in {where}; valid: {', '.join(TARGET_RULES)}"
+      )
+    return update.with_rule(value)
+  if key == "eps":
+    try:
+      eps = float(value)
+    except ValueError:
+      eps = math.nan
+    if not (math.isfinite(eps) and eps >= 0.0):
+      raise ValueError(f"bad eps={value!r} in {where}: a finite number >= 0")
+    return update._replace(eps=eps)
+  warm = {"1": True, "true": True, "on": True, "0": False, "false": False, "off": False}
+  if value.lower() not in warm:
+    raise ValueError(f"bad warm={value!r} in {where}: 1 (warm start) or 0 (Alg. 1's)")
+  return update._replace(warm_start=warm[value.lower()])
+
+
+def parse_rule(text: str) -> dict:
+  """A study's default t-soft rule: `{"eps": ..., "warm_start": ...}` from its text.
+
+  The text names a rule of `tsoft_jax.RULES` (`paper`, `alg1`, `mdrl`) and may change its
+  parts: `mdrl`, `rule=alg1`, `paper;eps=1e-8`, `eps=1e-20,warm=0`. Items apply in order,
+  from the paper's rule.
+
+  Raises:
+    ValueError: for an unknown rule or key, or a value out of range.
+  """
+  update = tsoft_jax.preset("t-soft")
+  for key, value in _items(text):
+    if key not in _RULE_KEYS:
+      raise ValueError(f"unknown key {key!r} in rule {text!r}; valid: {', '.join(_RULE_KEYS)}")
+    update = _apply_rule_item(update, key, value, f"rule {text!r}")
+  return {"eps": update.eps, "warm_start": update.warm_start}
+
+
+def rule_text(eps: float, warm_start: bool) -> str:
+  """The shortest text of `parse_rule` for a rule: its name, else its parts."""
+  for name, rule in tsoft_jax.RULES.items():
+    if (float(eps), bool(warm_start)) == (rule["eps"], rule["warm_start"]):
+      return name
+  return f"eps={float(eps)!r},warm={int(bool(warm_start))}"
 
 
 def validate_agent_config(config: AgentConfig) -> None:
@@ -254,9 +300,6 @@ def validate_agent_config(config: AgentConfig) -> None:
       raise ValueError(f"{name} must be in [0, 1], got {value}")
   if isinstance(config.kappa, int | float) and (math.isnan(config.kappa) or config.kappa < 0):
     raise ValueError(f"kappa must be >= 0, got {config.kappa}")
-  eps = config.target_eps
-  if isinstance(eps, int | float) and (math.isnan(eps) or eps < 0):
-    raise ValueError(f"target_eps must be >= 0, got {eps}")
 
 
 # Which networks have a target network (the appendix's "object of the target network"):
@@ -277,23 +320,39 @@ class TargetNetworks(NamedTuple):
 
 
 class MethodSpec(NamedTuple):
-  """A target-update method: (n, tau, nu) and the networks it gives a target."""
+  """A target-update method: (n, tau, nu) with its rule (eps, warm start), and the
+  networks it gives a target."""
 
   update: tsoft_jax.TargetUpdateConfig
   targets: TargetNetworks
 
 
 _METHOD_NAME = re.compile(r"(?P<base>[a-z-]+)(?:\[(?P<overrides>[^\]]*)\])?")
-_OVERRIDE_KEYS = ("n", "tau", "nu", "object")
+_OVERRIDE_KEYS = ("n", "tau", "nu", "object", *_RULE_KEYS)
 
 
-def method_spec(name: str) -> MethodSpec:
+def split_methods(text: str) -> tuple[str, ...]:
+  """Method names from a comma-separated list; commas inside brackets stay in the name.
+
+  Examples:
+    >>> split_methods("soft, t-soft[nu=2,tau=0.3],hard")
+    ('soft', 't-soft[nu=2,tau=0.3]', 'hard')
+  """
+  return tuple(m.strip() for m in re.split(r",(?![^\[]*\])", text) if m.strip())
+
+
+def method_spec(name: str, rule: str = "paper") -> MethodSpec:
   """A method by name: a preset of the paper's Table 3, optionally with overrides.
 
   `soft` is the preset; `soft[tau=0.1]`, `hard[n=5]`, `t-soft[nu=10]`, `soft[object=value]`
-  or `soft[tau=0.2;object=policy]` change its interval n, its tau, its nu or the networks
-  with a target network (all, value, policy; the presets give both networks one). The
-  appendix's selection study runs such methods (`experiments.selection`).
+  or `soft[tau=0.2,object=policy]` change its interval n, its tau, its nu or the networks
+  with a target network (all, value, policy; the presets give both networks one).
+  `t-soft[rule=mdrl]`, `t-soft[eps=1e-8]` or `t-soft[warm=0]` change its t-soft rule, so
+  one study can run two rules side by side. Items are separated by `,` or `;`.
+
+  Args:
+    name: the method's name (it labels the method in every output).
+    rule: the study's default rule (`parse_rule`), applied before the method's own items.
 
   Raises:
     ValueError: for an unknown preset or key, or a value out of range (the message says
@@ -302,15 +361,15 @@ def method_spec(name: str) -> MethodSpec:
   match = _METHOD_NAME.fullmatch(name.strip())
   if match is None:
     raise ValueError(f"bad method {name!r}: write a preset name, e.g. soft or soft[tau=0.1]")
-  update = tsoft_jax.preset(match["base"])  # ValueError listing the presets
+  update = tsoft_jax.preset(match["base"])._replace(**parse_rule(rule))  # ValueError: presets
   targets = TargetNetworks()
-  overrides = match["overrides"]
-  for item in filter(None, (overrides or "").split(";")):
-    key, _, value = item.partition("=")
-    key, value = key.strip(), value.strip()
+  for key, value in _items(match["overrides"] or ""):
     if key not in _OVERRIDE_KEYS:
       valid = ", ".join(_OVERRIDE_KEYS)
       raise ValueError(f"unknown key {key!r} in method {name!r}; valid: {valid}")
+    if key in _RULE_KEYS:
+      update = _apply_rule_item(update, key, value, f"method {name!r}")
+      continue
     try:
       if key == "n":
         if int(value) != float(value) or int(value) < 1:
@@ -337,9 +396,9 @@ class AgentSpec(NamedTuple):
   """Everything that differs between the agents of one compiled program, per agent.
 
   A pytree whose leaves get a leading agent axis (`StudyConfig.agent_inputs`): the target
-  update (n, tau, nu), the networks it applies to, and the float hyper-parameters of the
-  agent and the optimizer. The static fields (`AgentConfig.policy_regularizer`) are shared
-  by all agents.
+  update (n, tau, nu, and the rule's eps and warm start), the networks it applies to, and
+  the float hyper-parameters of the agent and the optimizer. The static fields
+  (`AgentConfig.policy_regularizer`) are shared by all agents.
   """
 
   method: tsoft_jax.TargetUpdateConfig
@@ -381,7 +440,8 @@ class StudyConfig:
   Attributes:
     task: the environment and its episode budget.
     methods: names from `tsoft_jax.PRESETS` (none, hard, soft, t-soft), each optionally
-      with overrides (`method_spec`: `soft[tau=0.1]`, `soft[object=value]`, ...).
+      with overrides (`method_spec`: `soft[tau=0.1]`, `soft[object=value]`,
+      `t-soft[rule=mdrl]`, ...).
     seeds: trials per method; trial k is seeded with first_seed + k.
     network, agent, optimizer: the parts' settings (the paper's by default).
     chunk_steps: env steps per compiled chunk (the host checkpoints between chunks).
@@ -389,6 +449,8 @@ class StudyConfig:
     first_seed: the first trial's seed. A study too long for one sitting runs as parts with
       disjoint seeds (`--first-seed 0 --seeds 4`, then `--first-seed 4 ...`), each finished
       on its own; `python -m experiments merge` joins them into the whole study.
+    target_rule: the t-soft rule of the methods that do not name their own (`parse_rule`:
+      paper, alg1, mdrl, or parts such as `eps=1e-20,warm=0`).
   """
 
   task: TaskConfig = dataclasses.field(default_factory=TaskConfig)
@@ -400,10 +462,12 @@ class StudyConfig:
   chunk_steps: int = 5000
   test_episodes: int = 50
   first_seed: int = 0
+  target_rule: str = "paper"
 
   def __post_init__(self):
+    parse_rule(self.target_rule)  # raises ValueError listing the valid rules
     for name in self.methods:
-      method_spec(name)  # raises ValueError listing the valid names
+      method_spec(name, self.target_rule)  # raises ValueError listing the valid names
     if not self.methods:
       raise ValueError("at least one method is needed")
     if len(set(self.methods)) != len(self.methods):
@@ -418,6 +482,11 @@ class StudyConfig:
     if self.task.max_steps is not None and int(self.task.max_steps) < 1:
       raise ValueError(f"max_steps must be a positive integer or None, got {self.task.max_steps}")
     validate_agent_config(self.agent)
+
+  @functools.cached_property
+  def method_specs(self) -> dict[str, MethodSpec]:
+    """Each method's `MethodSpec` under this study's default rule, parsed once."""
+    return {name: method_spec(name, self.target_rule) for name in self.methods}
 
   @property
   def grid(self) -> list[tuple[str, int]]:
@@ -434,7 +503,7 @@ class StudyConfig:
     grid = self.grid
     seeds = jnp.array([s for _, s in grid], jnp.int32)
     per_agent = lambda x: jnp.full((len(grid),), x, jnp.float32)
-    methods = [method_spec(m) for m, _ in grid]
+    methods = [self.method_specs[m] for m, _ in grid]
     spec = AgentSpec(
       method=tsoft_jax.stack_configs([m.update for m in methods]),
       agent=jax.tree.map(per_agent, self.agent),
@@ -447,3 +516,43 @@ class StudyConfig:
       ),
     )
     return seeds, spec
+
+
+def config_to_dict(config: StudyConfig) -> dict:
+  """A `StudyConfig` as the JSON-ready dict of config.json's "study"."""
+  return json.loads(json.dumps(dataclasses.asdict(config), default=str))
+
+
+def _legacy_rule(agent: dict) -> str:
+  """The rule of a folder written before `StudyConfig.target_rule` (experiments <= 0.4).
+
+  tsoft_jax 0.4's folders keep it in the agent's `target_eps` / `target_warm_start`; folders
+  written before those fields existed ran the code of their day: the MDRL rule (tsoft_jax
+  <= 0.3; the 2026-12-14 studies), not today's default.
+  """
+  mdrl = tsoft_jax.RULES["mdrl"]
+  eps = agent.pop("target_eps", mdrl["eps"])
+  warm_start = agent.pop("target_warm_start", mdrl["warm_start"])
+  return rule_text(eps, warm_start)
+
+
+def config_from_dict(data: dict) -> StudyConfig:
+  """The `StudyConfig` of a config.json's "study" (any version's; see `_legacy_rule`).
+
+  The task, methods and seeds are required; a missing section or field takes its default.
+  """
+  agent = dict(data.get("agent", {}))
+  rule = data["target_rule"] if "target_rule" in data else _legacy_rule(agent)
+  defaults = StudyConfig()
+  return StudyConfig(
+    task=TaskConfig(**data["task"]),
+    methods=tuple(data["methods"]),
+    seeds=int(data["seeds"]),
+    network=NetworkConfig(**data.get("network", {})),
+    agent=AgentConfig(**agent),
+    optimizer=OptimizerConfig(**data.get("optimizer", {})),
+    chunk_steps=int(data.get("chunk_steps", defaults.chunk_steps)),
+    test_episodes=int(data.get("test_episodes", defaults.test_episodes)),
+    first_seed=int(data.get("first_seed", 0)),
+    target_rule=rule,
+  )

@@ -28,21 +28,21 @@ if __name__ == "__main__":
   noise.silence()  # before the physics imports below (experiments/noise.py)
 
 from experiments import results, study
-from experiments.config import CHECKPOINT_FILE, CONFIG_FILE, method_spec
+from experiments.config import CHECKPOINT_FILE, CONFIG_FILE, config_from_dict
 from experiments.train import make_train
 
 
 def leaf_table(out_dir: Path) -> str:
   """The Markdown table of the docstring for the study in `out_dir`."""
   config = study.resolved(
-    study.config_from_dict(json.loads((out_dir / CONFIG_FILE).read_text())["study"])
+    config_from_dict(json.loads((out_dir / CONFIG_FILE).read_text())["study"])
   )
   trainer = make_train(config)
   seeds, specs = config.agent_inputs()
   carry, _ = study.load_checkpoint(out_dir, jax.eval_shape(trainer.init, seeds, specs))
   agent = jax.device_get(carry.agent)
-  eps = np.asarray(specs.agent.target_eps)
-  warm = np.asarray(specs.agent.target_warm_start) != 0
+  eps = np.asarray(specs.method.eps)
+  warm = np.asarray(specs.method.warm_start) != 0
   paths = [
     jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_flatten_with_path(agent.params)[0]
   ]
@@ -68,7 +68,7 @@ def leaf_table(out_dir: Path) -> str:
     "",
   ]
   for method in dict.fromkeys(m for m, _ in config.grid):
-    preset = method_spec(method).update
+    preset = config.method_specs[method].update
     if preset.tau >= 1:
       continue
     agents = [i for i, (m, _) in enumerate(config.grid) if m == method]

@@ -34,41 +34,15 @@ from experiments.config import (
   CHECKPOINT_FILE,
   CONFIG_FILE,
   DEFAULT_BACKENDS,
-  AgentConfig,
-  NetworkConfig,
-  OptimizerConfig,
   StudyConfig,
-  TaskConfig,
-  target_rule,
+  config_from_dict,
+  config_to_dict,
 )
 from experiments.train import AgentCarry, agent_sharding, make_train
 
 
 class StudyMismatchError(ValueError):
   """The output folder holds a different study's checkpoint."""
-
-
-def config_to_dict(config: StudyConfig) -> dict:
-  return json.loads(json.dumps(dataclasses.asdict(config), default=str))
-
-
-_RULE_BEFORE_0_4 = target_rule("mdrl")
-
-
-def config_from_dict(data: dict) -> StudyConfig:
-  return StudyConfig(
-    task=TaskConfig(**data["task"]),
-    methods=tuple(data["methods"]),
-    seeds=int(data["seeds"]),
-    network=NetworkConfig(**data["network"]),
-    # Folders written before a rule field existed ran the code of their day: the MDRL rule
-    # (tsoft_jax <= 0.3; the 2026-12-14 studies), not today's default.
-    agent=AgentConfig(**{**_RULE_BEFORE_0_4, **data["agent"]}),
-    optimizer=OptimizerConfig(**data["optimizer"]),
-    chunk_steps=int(data["chunk_steps"]),
-    test_episodes=int(data["test_episodes"]),
-    first_seed=int(data.get("first_seed", 0)),
-  )
 
 
 def package_versions() -> dict:

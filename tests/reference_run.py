@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments.config import AgentConfig, NetworkConfig, StudyConfig, TaskConfig, target_rule
+from experiments.config import NetworkConfig, StudyConfig, TaskConfig
 from experiments.study import resolved
 from experiments.train import make_train
 
@@ -35,8 +35,8 @@ def reference_config(rule: str = "mdrl") -> StudyConfig:
       task=TaskConfig("double_pendulum", None, episode_length=100, episodes=50),
       seeds=2,
       network=NetworkConfig(hidden_layers=2, hidden_units=16),
-      agent=AgentConfig(**target_rule(rule)),
       chunk_steps=STEPS,
+      target_rule=rule,
     )
   )
 

@@ -1,6 +1,7 @@
 """The configuration dataclasses: the paper's defaults, static vs traceable fields."""
 
 import jax
+import numpy as np
 import pytest
 
 from experiments.config import (
@@ -10,7 +11,10 @@ from experiments.config import (
   OptimizerConfig,
   StudyConfig,
   TaskConfig,
-  target_rule,
+  method_spec,
+  parse_rule,
+  rule_text,
+  split_methods,
   validate_agent_config,
 )
 
@@ -32,15 +36,53 @@ def test_paper_defaults():
   assert TaskConfig("cartpole").step_budget == 150 * 200
   assert TaskConfig("cartpole", episode_length=50).max_episode_steps == 50
   # t-soft's rule: the library's default, the paper's (no epsilon, the sigma^2 warm start).
-  assert (agent.target_eps, agent.target_warm_start) == (0.0, True)
-  assert target_rule("mdrl") == {"target_eps": 1e-8, "target_warm_start": False}
-  with pytest.raises(ValueError, match="paper, alg1, mdrl"):
-    target_rule("code")
+  assert StudyConfig().target_rule == "paper"
+  assert parse_rule("paper") == {"eps": 0.0, "warm_start": True}
+  assert not any(name.startswith("target") for name in AgentConfig.__dataclass_fields__)
+
+
+def test_the_rule_grammar():
+  assert parse_rule("mdrl") == parse_rule("rule=mdrl") == {"eps": 1e-8, "warm_start": False}
+  assert parse_rule("eps=1e-20,warm=0") == {"eps": 1e-20, "warm_start": False}
+  assert parse_rule("mdrl;warm=1") == {"eps": 1e-8, "warm_start": True}  # in order
+  assert parse_rule("") == parse_rule("paper")
+  for text in ("paper", "alg1", "mdrl", "eps=1e-20,warm=0", "eps=1e-08,warm=1"):
+    rule = parse_rule(text)
+    assert parse_rule(rule_text(**rule)) == rule, text
+  assert rule_text(1e-8, False) == "mdrl" and rule_text(1e-20, False) == "eps=1e-20,warm=0"
+  for bad, message in (("code", "paper, alg1, mdrl"), ("eps=-1", "eps='-1'"),
+                       ("warm=2", "warm='2'"), ("nu=2", "valid: rule, eps, warm")):  # fmt: skip
+    with pytest.raises(ValueError, match=message):
+      parse_rule(bad)
+  with pytest.raises(ValueError, match="alg1"):
+    StudyConfig(target_rule="code")
+
+
+def test_a_method_carries_its_rule_over_the_studys():
+  assert method_spec("t-soft").update == (1, 0.5, 1.0, 0.0, True)
+  assert method_spec("t-soft", "mdrl").update == (1, 0.5, 1.0, 1e-8, False)
+  # The method's own items come after the study's rule, and after each other.
+  assert method_spec("t-soft[rule=paper]", "mdrl").update == (1, 0.5, 1.0, 0.0, True)
+  assert method_spec("t-soft[nu=2,tau=0.3,rule=mdrl]").update == (1, 0.3, 2.0, 1e-8, False)
+  assert method_spec("t-soft[rule=alg1;eps=1e-20]").update[3:] == (1e-20, False)
+  assert split_methods("soft, t-soft[nu=2,tau=0.3],hard") == (
+    "soft",
+    "t-soft[nu=2,tau=0.3]",
+    "hard",
+  )
+  with pytest.raises(ValueError, match="in method 't-soft\\[rule=code\\]'"):
+    method_spec("t-soft[rule=code]")
+  # Two rules side by side in one study: per-agent values of one program.
+  config = StudyConfig(methods=("t-soft[rule=paper]", "t-soft[rule=mdrl]"), seeds=2)
+  _, specs = config.agent_inputs()
+  np.testing.assert_array_equal(specs.method.eps, np.float32([0.0, 0.0, 1e-8, 1e-8]))
+  assert specs.method.warm_start.tolist() == [True, True, False, False]
+  assert set(config.method_specs) == set(config.methods)
 
 
 def test_static_fields_are_not_leaves_and_floats_are():
   assert jax.tree.leaves(NetworkConfig()) == [] and jax.tree.leaves(TaskConfig()) == []
-  assert len(jax.tree.leaves(AgentConfig())) == 9  # the regulariser's name is static
+  assert len(jax.tree.leaves(AgentConfig())) == 7  # the regulariser's name is static
   assert len(jax.tree.leaves(OptimizerConfig())) == 6
   # Sweepable floats trace under vmap while the static fields stay Python values.
   lrs = jax.numpy.array([1e-4, 3e-4])
@@ -56,8 +98,6 @@ def test_validation():
     validate_agent_config(AgentConfig(gamma=1.5))
   with pytest.raises(ValueError, match="kappa"):
     validate_agent_config(AgentConfig(kappa=-1.0))
-  with pytest.raises(ValueError, match="target_eps"):
-    validate_agent_config(AgentConfig(target_eps=-1e-8))
   with pytest.raises(AttributeError):
     AgentConfig().gamma = 0.5  # frozen
 

@@ -12,10 +12,11 @@ import tsoft_jax
 
 
 def test_presets_are_table_3():
-  assert tsoft_jax.preset("none") == (1, 1.0, math.inf)
-  assert tsoft_jax.preset("hard") == (3, 1.0, math.inf)
-  assert tsoft_jax.preset("soft") == (1, 0.5, math.inf)
-  assert tsoft_jax.preset("t-soft") == (1, 0.5, 1.0)
+  paper = (0.0, True)  # the presets run the paper's rule
+  assert tsoft_jax.preset("none") == (1, 1.0, math.inf, *paper)
+  assert tsoft_jax.preset("hard") == (3, 1.0, math.inf, *paper)
+  assert tsoft_jax.preset("soft") == (1, 0.5, math.inf, *paper)
+  assert tsoft_jax.preset("t-soft") == (1, 0.5, 1.0, *paper)
   assert list(tsoft_jax.PRESETS) == ["none", "hard", "soft", "t-soft"]
 
 
@@ -31,6 +32,54 @@ def test_stack_configs():
   np.testing.assert_allclose(batch.nu, [math.inf, 10.0])
   with pytest.raises(ValueError):
     tsoft_jax.stack_configs([])
+
+
+def test_the_config_carries_the_rule():
+  config = tsoft_jax.preset("t-soft")
+  assert config.rule_name() == "paper"
+  for name, rule in tsoft_jax.RULES.items():
+    named = config.with_rule(name)
+    assert (named.eps, named.warm_start) == (rule["eps"], rule["warm_start"])
+    assert named.rule_name() == name and named[:3] == config[:3]
+  assert config._replace(eps=1e-20).rule_name() is None
+  with pytest.raises(ValueError, match="paper, alg1, mdrl"):
+    config.with_rule("code")
+  batch = tsoft_jax.stack_configs([config, config.with_rule("mdrl"), config.with_rule("alg1")])
+  assert batch.eps.dtype == jnp.float32 and batch.warm_start.dtype == jnp.bool_
+  np.testing.assert_array_equal(batch.warm_start, [True, False, False])
+  np.testing.assert_allclose(batch.eps, [0.0, 1e-8, 0.0])
+
+
+@pytest.mark.parametrize(
+  "bad, match",
+  [((1, 0.0, 1.0), "tau"), ((1, 0.5, -1.0), "nu"), ((0, 0.5, 1.0), "period"),
+   ((1, 0.5, 1.0, -1e-8), "eps")],
+)  # fmt: skip
+def test_stack_configs_rejects_out_of_range_values(bad, match):
+  with pytest.raises(ValueError, match=match):
+    tsoft_jax.stack_configs(["soft", tsoft_jax.TargetUpdateConfig(*bad)])
+
+
+def test_one_vmap_over_two_rules_equals_each_rule_alone():
+  """The rule is data: one compiled update runs the paper's and the MDRL rule side by side."""
+  key = jax.random.PRNGKey(0)
+  target = {"w": jax.random.normal(key, (5,)), "b": jnp.zeros(3)}
+  configs = [tsoft_jax.preset("t-soft"), tsoft_jax.preset("t-soft").with_rule("mdrl")]
+  batch = tsoft_jax.stack_configs(configs)
+
+  def run(config, target):
+    state = tsoft_jax.init_tsoft_state(target, config.tau)
+    for step in range(1, 6):
+      online = jax.tree.map(lambda x, s=step: x + 1e-3 * s * jnp.ones_like(x), target)
+      target, state = config.periodic_update(online, target, state, step)
+    return target, state
+
+  both = jax.vmap(run, in_axes=(0, None))(batch, target)
+  for k, config in enumerate(configs):
+    alone = run(config, target)
+    chex.assert_trees_all_close(jax.tree.map(lambda x, k=k: x[k], both), alone, rtol=1e-6)
+  # The two rules do differ here (the MDRL epsilon pins w_i at (nu + 1) / nu).
+  assert not np.allclose(both[1].rate["w"][0], both[1].rate["w"][1])
 
 
 def test_periodic_update_updates_only_on_multiples_of_the_period():

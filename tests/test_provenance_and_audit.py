@@ -79,11 +79,22 @@ def test_corrections_and_earlier_runs_are_printed_by_both_reports(tmp_path):
   assert "tsoft_jax was 0.2.0." in combined[combined.index("## ant") :]
 
 
+def _with_study(path, **fields):
+  written = json.loads((path / "config.json").read_text())
+  written["study"].update(fields)
+  (path / "config.json").write_text(json.dumps(written))
+
+
 def test_parts_on_disjoint_methods_merge_and_carry_their_corrections(tmp_path):
   # hard and t-soft on seeds 0-1 and 2, none on seeds 0-2: one study of 3 methods x 3 seeds.
   fake_part(tmp_path / "first", ["hard", "t-soft"], 0, 2)
   fake_part(tmp_path / "second", ["hard", "t-soft"], 2, 1)
   fake_part(tmp_path / "none", ["none"], 0, 3, offset=0.5)
+  # Parts written by two versions of the code, one rule: experiments 0.4 kept it in the
+  # agent's fields, today's in the study's target_rule. They merge; another rule does not.
+  _with_study(tmp_path / "first", agent={"target_eps": 0.0, "target_warm_start": True})
+  _with_study(tmp_path / "second", target_rule="paper")
+  _with_study(tmp_path / "none", target_rule="paper")
   (tmp_path / "none" / "PROVENANCE.md").write_text("- Ran later, on another machine.\n")
   (tmp_path / "none" / "leaf_stats.md").write_text("stats")
   merged = tmp_path / "merged"
@@ -92,6 +103,7 @@ def test_parts_on_disjoint_methods_merge_and_carry_their_corrections(tmp_path):
   config = json.loads((merged / "config.json").read_text())
   assert config["study"]["methods"] == ["none", "hard", "t-soft"]  # the paper's order
   assert (config["study"]["first_seed"], config["study"]["seeds"]) == (0, 3)
+  assert config["study"]["target_rule"] == "paper" and "target_eps" not in config["study"]["agent"]
   assert [p["seeds"] for p in config["parts"]] == [
     "none: seeds 0-2",
     "hard, t-soft: seeds 0-1",
@@ -111,6 +123,8 @@ def test_parts_on_disjoint_methods_merge_and_carry_their_corrections(tmp_path):
   summary = (merged / "summary.md").read_text()
   assert "Code, by part: none: seeds 0-2 commit" in summary
   assert "Correction (PROVENANCE.md): none: seeds 0-2 (none): Ran later" in summary
+  _with_study(tmp_path / "none", target_rule="mdrl")
+  assert cli.main(["merge", *parts, "--out", str(tmp_path / "again")]) == 2
 
 
 @pytest.mark.parametrize(

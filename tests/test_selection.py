@@ -23,10 +23,10 @@ from tests.test_agent import setup
 
 def test_method_names_with_overrides():
   spec = method_spec("soft[tau=0.1;object=value]")
-  assert spec.update == (1, 0.1, math.inf)
+  assert spec.update[:3] == (1, 0.1, math.inf)
   assert spec.targets == TargetNetworks(1.0, 0.0)
-  assert method_spec("hard[n=5]").update == (5, 1.0, math.inf)
-  assert method_spec("t-soft[nu=10]").update == (1, 0.5, 10.0)
+  assert method_spec("hard[n=5]").update[:3] == (5, 1.0, math.inf)
+  assert method_spec("t-soft[nu=10]").update[:3] == (1, 0.5, 10.0)
   assert method_spec("t-soft") == (tuple(method_spec("t-soft").update), TargetNetworks())
   assert method_spec("soft[object=policy]").targets == TargetNetworks(0.0, 1.0)
 
@@ -40,7 +40,8 @@ def test_method_names_with_overrides():
     ("hard[n=2.5]", "an integer >= 1"),
     ("t-soft[nu=-1]", "> 0"),
     ("soft[object=critic]", "one of all, value, policy"),
-    ("soft[foo=1]", "valid: n, tau, nu, object"),
+    ("soft[foo=1]", "valid: n, tau, nu, object, rule, eps, warm"),
+    ("t-soft[warm=maybe]", "warm='maybe'"),
     ("softer", "valid: none, hard, soft, t-soft"),
     ("soft[tau=0.1", "bad method"),
   ],

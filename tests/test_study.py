@@ -12,6 +12,7 @@ import pytest
 
 import tsoft_jax
 from experiments import __main__ as cli
+from experiments import config as config_lib
 from experiments import results, study
 
 TINY = [
@@ -333,6 +334,31 @@ def test_checkpoints_of_mjx_states_round_trip(tmp_path):
     study.load_checkpoint(tmp_path, other)
 
 
+def test_one_study_compares_two_rules_side_by_side_from_the_command_line(tmp_path):
+  """t-soft[rule=paper] and t-soft[rule=mdrl] as two methods of one study: the labels carry
+  through the CSVs and the summary, the paper's agents are those of the default t-soft, and
+  the MDRL rule's differ from them."""
+  base, both = tmp_path / "base", tmp_path / "both"
+  assert cli.main(["run", *TINY, "--out", str(base)]) == 0
+  methods = "t-soft[rule=paper],t-soft[rule=mdrl;nu=1,tau=0.5]"
+  args = [*TINY[: TINY.index("--methods") + 1], methods, *TINY[TINY.index("--methods") + 2 :]]
+  assert cli.main(["run", *args, "--out", str(both)]) == 0
+  written = json.loads((both / "config.json").read_text())["study"]
+  assert written["methods"] == ["t-soft[rule=paper]", "t-soft[rule=mdrl;nu=1,tau=0.5]"]
+  assert written["target_rule"] == "paper"
+  rows = results.read_csv(both / "episodes.csv")
+  by_method = lambda rows, m: [r for r in rows if r["method"] == m]
+  paper, mdrl = (by_method(rows, m) for m in written["methods"])
+  default = by_method(results.read_csv(base / "episodes.csv"), "t-soft")
+  assert len(paper) == len(mdrl) == len(default) == 4
+  strip = lambda rs: [{k: v for k, v in r.items() if k != "method"} for r in rs]
+  assert strip(paper) == strip(default)
+  assert strip(mdrl) != strip(paper)
+  summary = (both / "summary.md").read_text()
+  assert "| t-soft[rule=paper] | 2 |" in summary
+  assert "| t-soft[rule=mdrl;nu=1,tau=0.5] | 2 |" in summary
+
+
 def test_leaf_stats_reads_a_studys_checkpoint(tmp_path, capsys):
   from experiments import leaf_stats
 
@@ -352,17 +378,28 @@ def test_leaf_stats_reads_a_studys_checkpoint(tmp_path, capsys):
   assert leaf_stats.main([str(tmp_path)]) == 2 and "no checkpoint" in capsys.readouterr().err
 
 
-def test_a_config_written_before_the_rule_fields_reads_as_the_mdrl_rule_it_ran():
-  root = Path(__file__).resolve().parent.parent / "results" / "2026-12-14"
-  for name in ("swingup", "ant"):  # without target_eps, and with it but no warm start
-    written = json.loads((root / name / "config.json").read_text())["study"]
-    assert "target_warm_start" not in written["agent"]
-    agent = study.config_from_dict(written).agent
-    assert (agent.target_eps, agent.target_warm_start) == (1e-8, False), name
+def test_every_committed_config_reads_as_the_rule_it_ran():
+  """Folders of every version load: 2026-12-14's without a rule field (the MDRL rule of
+  their day) or with only target_eps, 2026-12-16's with the agent's target_eps and
+  target_warm_start (experiments 0.4), today's with the study's target_rule."""
+  results_dir = Path(__file__).resolve().parent.parent / "results"
+  expected = {"2026-12-14": "mdrl", "2026-12-16": "paper", "2026-12-19": "paper"}
+  seen = 0
+  for path in sorted(results_dir.glob("2026-12-1*/**/config.json")):
+    written = json.loads(path.read_text()).get("study")
+    if written is None:  # the off-policy runner's config.json, a format of its own
+      continue
+    config = config_lib.config_from_dict(written)
+    day = path.relative_to(results_dir).parts[0]
+    want = "eps=1e-20,warm=0" if "eps1e-20" in str(path) else expected[day]
+    assert config.target_rule == want, path
+    assert config_lib.config_from_dict(config_lib.config_to_dict(config)) == config, path
+    seen += 1
+  assert seen >= 15
   # What a study writes today reads back as itself.
   config = tiny_config()
-  assert study.config_from_dict(study.config_to_dict(config)) == config
-  assert config.agent.target_warm_start is True
+  assert config_lib.config_to_dict(config)["target_rule"] == "paper"
+  assert config_lib.config_from_dict(config_lib.config_to_dict(config)) == config
 
 
 def test_progress_extrapolates_the_slowest_agent_not_the_mean():

@@ -204,12 +204,12 @@ def test_the_target_rule_reaches_the_tsoft_update():
   seeds, specs = config.agent_inputs()
   assert config.grid[3] == ("t-soft", 1)
   mdrl = specs._replace(
-    agent=specs.agent.replace(target_eps=jnp.full(4, 1e-8), target_warm_start=jnp.zeros(4))
+    method=specs.method._replace(eps=jnp.full(4, 1e-8), warm_start=jnp.zeros(4, bool))
   )
   paper_at_3 = mdrl._replace(
-    agent=mdrl.agent.replace(
-      target_eps=jnp.array([1e-8, 1e-8, 1e-8, 0.0]),
-      target_warm_start=jnp.array([0.0, 0.0, 0.0, 1.0]),
+    method=mdrl.method._replace(
+      eps=jnp.array([1e-8, 1e-8, 1e-8, 0.0]),
+      warm_start=jnp.array([False, False, False, True]),
     )
   )
   mdrl_run = run_chunk(init(seeds, mdrl), mdrl)
@@ -222,7 +222,7 @@ def test_the_target_rule_reaches_the_tsoft_update():
 
   assert spread(mixed_run) > 2 * spread(mdrl_run)
   # The default config is the paper's rule.
-  assert float(specs.agent.target_eps[3]) == 0.0 and float(specs.agent.target_warm_start[3]) == 1
+  assert float(specs.method.eps[3]) == 0.0 and bool(specs.method.warm_start[3])
 
 
 def test_log_row_is_built_by_name():

@@ -13,9 +13,9 @@ from tsoft_jax._packed import (
   pack,
 )
 from tsoft_jax._presets import PRESETS, TargetUpdateConfig, preset, stack_configs
+from tsoft_jax._rule import RULES
 from tsoft_jax._types import LeafDiagnostics, PackedTSoftState, TSoftState
 from tsoft_jax._update import (
-  RULES,
   init_tsoft_state,
   tsoft_incremental_update,
   tsoft_incremental_update_with_diagnostics,

@@ -17,6 +17,18 @@ _HUGE = float(jnp.finfo(STAT_DTYPE).max)
 _COUNT_CAP = 2**30  # k_i stops counting there (its floor 1/(k+1) is long gone)
 
 
+# The rules, by name: keyword arguments of `tsoft_incremental_update`.
+RULES: dict[str, dict[str, Any]] = {
+  # The paper's eq. 8 (no epsilon in the ratio) with the sigma^2 warm start: the default.
+  "paper": {"eps": 0.0, "warm_start": True},
+  # The paper's eq. 8 and Alg. 1 literally: sigma^2 starts at `sigma2_init`.
+  "alg1": {"eps": 0.0, "warm_start": False},
+  # The MDRL code's epsilon in the ratio, w = (nu + 1) / (nu + Delta^2 / (sigma^2 + 1e-8)),
+  # sigma^2 from 1e-8: tsoft_jax 0.3's rule (and the 2026-12-14 studies').
+  "mdrl": {"eps": 1e-8, "warm_start": False},
+}
+
+
 class Rule(NamedTuple):
   """The traced scalars of one update's rule."""
 

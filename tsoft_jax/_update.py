@@ -20,17 +20,6 @@ from tsoft_jax._packed import PackedTree, init_packed_tsoft_state, packed_update
 from tsoft_jax._rule import STAT_DTYPE
 from tsoft_jax._types import LeafDiagnostics, PackedTSoftState, TSoftState
 
-# The rules, by name: keyword arguments of `tsoft_incremental_update`.
-RULES: dict[str, dict[str, Any]] = {
-  # The paper's eq. 8 (no epsilon in the ratio) with the sigma^2 warm start: the default.
-  "paper": {"eps": 0.0, "warm_start": True},
-  # The paper's eq. 8 and Alg. 1 literally: sigma^2 starts at `sigma2_init`.
-  "alg1": {"eps": 0.0, "warm_start": False},
-  # The MDRL code's epsilon in the ratio, w = (nu + 1) / (nu + Delta^2 / (sigma^2 + 1e-8)),
-  # sigma^2 from 1e-8: tsoft_jax 0.3's rule (and the 2026-12-14 studies').
-  "mdrl": {"eps": 1e-8, "warm_start": False},
-}
-
 
 def init_tsoft_state(
   params: chex.ArrayTree,

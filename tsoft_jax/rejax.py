@@ -44,8 +44,9 @@ from rejax.algos.mixins import TargetNetworkMixin
 from rejax.algos.sac import SAC
 from rejax.algos.td3 import TD3
 
+from tsoft_jax._rule import RULES
 from tsoft_jax._types import TSoftState
-from tsoft_jax._update import RULES, init_tsoft_state, tsoft_incremental_update
+from tsoft_jax._update import init_tsoft_state, tsoft_incremental_update
 
 __all__ = ["TSoftSAC", "TSoftTD3", "TSoftTargetMixin"]
 

@@ -24,6 +24,8 @@ from experiments.config import (
   CORRECTIONS_FILE,
   EPISODES_FILE,
   SCORES_FILE,
+  config_from_dict,
+  config_to_dict,
 )
 from experiments.results.figures import write_figures
 from experiments.results.files import read_corrections
@@ -95,7 +97,10 @@ def merge_studies(parts: list[Path], out_dir: Path) -> list[Path]:
   if (out_dir / CHECKPOINT_FILE).exists():
     raise ValueError(f"{out_dir} holds a study's checkpoint; write the merge to a new folder")
   written = {p: read_part(p) for p in parts}
-  study_of = lambda p: written[p]["study"]
+  # Each part's study as today's code reads it: parts written by different versions (the
+  # rule in the agent's fields, or in the study's target_rule) compare by what they ran.
+  studies = {p: config_to_dict(config_from_dict(written[p]["study"])) for p in parts}
+  study_of = lambda p: studies[p]
   parts.sort(
     key=lambda p: (min(map(_method_order, study_of(p)["methods"])), _seed_range(study_of(p)))
   )
