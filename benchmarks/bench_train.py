@@ -142,13 +142,15 @@ def breakdown(trainer, n_agents: int, steps: int = 50) -> list[tuple[str, float]
   from experiments import agent as agent_lib
   from experiments import distributions
   from experiments import traces as traces_lib
+  from experiments.config import AgentSpec
 
   config = trainer.config
   networks = trainer.networks
   optimizer = agent_lib.make_optimizer(config.optimizer)
   obs_size, act_size = trainer.env.observation_size, trainer.env.action_size
   keys = jax.random.split(jax.random.PRNGKey(0), n_agents)
-  states = jax.vmap(lambda k: agent_lib.init_agent(k, networks, optimizer, obs_size, 0.5))(keys)
+  spec = AgentSpec(tsoft_jax.preset("t-soft"), config.agent, config.optimizer)
+  states = jax.vmap(lambda k: agent_lib.init_agent(k, networks, spec, obs_size))(keys)
   tr = agent_lib.Transition(
     obs=jnp.full((n_agents, obs_size), 0.1),
     action=jnp.full((n_agents, act_size), 0.2),
@@ -157,15 +159,12 @@ def breakdown(trainer, n_agents: int, steps: int = 50) -> list[tuple[str, float]
     terminated=jnp.zeros(n_agents),
     episode_end=jnp.zeros(n_agents),
   )
-  method = tsoft_jax.preset("t-soft")
 
   def full(s):
     def one(a, t):
       # The whole per-step learning work: look-ahead at s_{t+1} and the update at s_t.
       ahead = agent_lib.look_ahead(networks, a.target, t.obs, t.obs, jax.random.PRNGKey(0))
-      return agent_lib.agent_step(networks, optimizer, config.agent, method, a, t, ahead.baseline)[
-        0
-      ]
+      return agent_lib.agent_step(networks, spec, a, t, ahead.baseline)[0]
 
     return jax.vmap(one)(s, tr)
 
@@ -456,6 +455,7 @@ def main_packed_state(args) -> None:
   import tsoft_jax
   from experiments import agent as agent_lib
   from experiments import traces as traces_lib
+  from experiments.config import AgentSpec
 
   config = resolved(study(args.task, args.backend, args.seeds))
   trainer = make_train(config)
@@ -463,9 +463,8 @@ def main_packed_state(args) -> None:
   optimizer = agent_lib.make_optimizer(config.optimizer)
   keys = jax.random.split(jax.random.PRNGKey(0), n_agents)
   obs_size = trainer.env.observation_size
-  params = jax.vmap(lambda k: agent_lib.init_agent(k, networks, optimizer, obs_size, 0.5).params)(
-    keys
-  )
+  spec = AgentSpec(tsoft_jax.preset("t-soft"), config.agent, config.optimizer)
+  params = jax.vmap(lambda k: agent_lib.init_agent(k, networks, spec, obs_size).params)(keys)
   layout = tsoft_jax.PackedLayout.from_tree(jax.tree.map(lambda x: x[0], params))
   packed = jax.vmap(layout.pack)(params)
 

@@ -18,7 +18,13 @@ from flax import struct
 
 import tsoft_jax
 from experiments import distributions, traces
-from experiments.config import AgentConfig, NetworkConfig, OptimizerConfig, TargetNetworks
+from experiments.config import (
+  AgentConfig,
+  AgentSpec,
+  NetworkConfig,
+  OptimizerConfig,
+  TargetNetworks,
+)
 from experiments.networks import PolicyNetwork, ValueNetwork
 from experiments.optim import tlaprop
 
@@ -56,6 +62,7 @@ def make_networks(action_size: int, config: NetworkConfig) -> Networks:
 
 
 def make_optimizer(config: OptimizerConfig) -> optax.GradientTransformation:
+  """TLaProp with `config`'s (possibly traced) settings: the one place the optimiser is built."""
   return tlaprop(
     learning_rate=config.learning_rate,
     b1=config.b1,
@@ -67,13 +74,13 @@ def make_optimizer(config: OptimizerConfig) -> optax.GradientTransformation:
 
 
 def init_agent(
-  key: jax.Array,
-  networks: Networks,
-  optimizer: optax.GradientTransformation,
-  observation_size: int,
-  tau: jax.Array,
+  key: jax.Array, networks: Networks, spec: AgentSpec, observation_size: int
 ) -> AgentState:
-  """Fresh networks from `key`, targets equal to them (Alg. 1 l. 2), zero traces."""
+  """Fresh networks from `key`, targets equal to them (Alg. 1 l. 2), zero traces.
+
+  The t-soft statistics start at the spec's tau, the optimiser's state is TLaProp's under
+  the spec's optimiser settings (`make_optimizer`).
+  """
   key_value, key_policy = jax.random.split(key)
   obs = jnp.zeros((observation_size,))
   params = {
@@ -83,8 +90,8 @@ def init_agent(
   return AgentState(
     params=params,
     target=params,
-    tsoft=tsoft_jax.init_tsoft_state(params, tau),
-    opt_state=optimizer.init(params),
+    tsoft=tsoft_jax.init_tsoft_state(params, spec.method.tau),
+    opt_state=make_optimizer(spec.optimizer).init(params),
     traces=traces.init_traces(params),
     updates=jnp.zeros((), jnp.int32),
   )
@@ -256,23 +263,30 @@ def online_gradients(
   )
 
 
-def learn(
-  optimizer: optax.GradientTransformation,
-  agent: AgentConfig,
-  method: tsoft_jax.TargetUpdateConfig,
+def _frozen(learning: jax.Array | None, new: Any, old: Any) -> Any:
+  """`new` where the agent learns, `old` where it has finished (or `new` if no mask).
+
+  The select sits right after each update, where XLA can fuse it into the update's kernel.
+  """
+  if learning is None:
+    return new
+  return jax.tree.map(lambda a, b: jnp.where(learning, a, b), new, old)
+
+
+def optimiser_step(
+  spec: AgentSpec,
   state: AgentState,
   gradients: Gradients,
   episode_end: jax.Array,
   learning: jax.Array | None = None,
-  targets: TargetNetworks | None = None,
-) -> tuple[AgentState, StepInfo]:
-  """Steps 5 and 7-10 of an online update: traces, TLaProp, both target updates.
+) -> tuple[Any, Any, traces.TraceState, jax.Array]:
+  """Steps 5, 7, 8 and 10: the traces, then TLaProp on delta * r.
 
-  Args:
-    optimizer, agent, method, state, learning, targets: as `agent_step`.
-    gradients: `online_gradients` of this step.
-    episode_end: 1.0 if the episode ended with this step (the traces are reset).
+  Returns:
+    The new online parameters (kept where `learning` is false), TLaProp's state, the
+    traces (reset if the episode ended here) and the trace decay d_t.
   """
+  agent = spec.agent
   # 5. The delta-free gradient g; the step's loss gradient is delta * g.
   grads = {
     "value": jax.tree.map(lambda g: -gradients.w_value * g, gradients.value_grad),
@@ -295,12 +309,34 @@ def learn(
   # 8. delta * r (the replacing trace) to the optimizer.
   td = gradients.td_error
   step_grads = jax.tree.map(lambda r: td * r, replacing)
-  updates, opt_state = optimizer.update(step_grads, state.opt_state, state.params)
-  params = optax.apply_updates(state.params, updates)
-  if learning is not None:
-    params = jax.tree.map(lambda new, old: jnp.where(learning, new, old), params, state.params)
+  updates, opt_state = make_optimizer(spec.optimizer).update(
+    step_grads, state.opt_state, state.params
+  )
+  params = _frozen(learning, optax.apply_updates(state.params, updates), state.params)
+  return params, opt_state, trace_state, decay
 
-  # 9. Both targets follow through tsoft_jax with the method's (n, tau, nu) and rule.
+
+def update_targets(
+  method: tsoft_jax.TargetUpdateConfig,
+  targets: TargetNetworks | None,
+  params: Any,
+  state: AgentState,
+  learning: jax.Array | None = None,
+) -> tuple[Any, tsoft_jax.TSoftState, jax.Array, Any]:
+  """Step 9: both targets follow `params` through tsoft_jax, with the method's rule.
+
+  Args:
+    method: (n, tau, nu, eps, warm start); may be traced.
+    targets: which networks have a target network; one without takes its online
+      parameters as its target (as "none"). None: both have one.
+    params: the online parameters after this step's optimiser update.
+    state: the agent before the step (its targets, t-soft statistics and update count).
+    learning: optional; where false, the targets, statistics and count stay.
+
+  Returns:
+    The new targets, their t-soft statistics, the update count, and per leaf the mean
+    |theta - phi| after the update (0 for a network without a target).
+  """
   n_updates = state.updates + 1
   target, tsoft, measured = tsoft_jax.tsoft_periodic_update_with_diagnostics(
     params,
@@ -318,7 +354,6 @@ def learn(
   # not update). (Reading phi' again would be another pass, and makes XLA copy phi.)
   after = jax.tree.map(lambda mad, rate: mad * (1.0 - rate), measured.mean_abs_diff, measured.rate)
   if targets is not None:
-    # A network without a target network: its target is its online parameters (as "none").
     has = {net: getattr(targets, net) > 0 for net in target}
     target = {
       net: jax.tree.map(lambda t, p, h=has[net]: jnp.where(h, t, p), target[net], params[net])
@@ -327,11 +362,32 @@ def learn(
     after = {
       net: jax.tree.map(lambda a, h=has[net]: jnp.where(h, a, 0.0), after[net]) for net in after
     }
-  if learning is not None:
-    target = jax.tree.map(lambda new, old: jnp.where(learning, new, old), target, state.target)
-    tsoft = jax.tree.map(lambda new, old: jnp.where(learning, new, old), tsoft, state.tsoft)
-    n_updates = jnp.where(learning, n_updates, state.updates)
+  target = _frozen(learning, target, state.target)
+  tsoft = _frozen(learning, tsoft, state.tsoft)
+  n_updates = n_updates if learning is None else jnp.where(learning, n_updates, state.updates)
+  return target, tsoft, n_updates, after
 
+
+def learn(
+  spec: AgentSpec,
+  state: AgentState,
+  gradients: Gradients,
+  episode_end: jax.Array,
+  learning: jax.Array | None = None,
+) -> tuple[AgentState, StepInfo]:
+  """Steps 5 and 7-10 of an online update: `optimiser_step`, then `update_targets`.
+
+  Args:
+    spec, state, learning: as `agent_step`.
+    gradients: `online_gradients` of this step.
+    episode_end: 1.0 if the episode ended with this step (the traces are reset).
+  """
+  params, opt_state, trace_state, decay = optimiser_step(
+    spec, state, gradients, episode_end, learning
+  )
+  target, tsoft, n_updates, after = update_targets(
+    spec.method, spec.targets, params, state, learning
+  )
   new_state = AgentState(
     params=params,
     target=target,
@@ -341,7 +397,7 @@ def learn(
     updates=n_updates,
   )
   info = StepInfo(
-    td_error=td,
+    td_error=gradients.td_error,
     ratio=gradients.ratio,
     trace_decay=decay,
     divergence=_tree_mean(after["value"], params["value"])
@@ -354,49 +410,34 @@ def learn(
 
 def agent_step(
   networks: Networks,
-  optimizer: optax.GradientTransformation,
-  agent: AgentConfig,
-  method: tsoft_jax.TargetUpdateConfig,
+  spec: AgentSpec,
   state: AgentState,
   transition: Transition,
   baseline: Baseline,
   learning: jax.Array | None = None,
-  targets: TargetNetworks | None = None,
 ) -> tuple[AgentState, StepInfo]:
   """One online update on one transition (docs/algorithm.md, steps 1-10).
 
-  `learn(..., online_gradients(...), ...)`: the two halves in one function, for one agent.
+  `learn(spec, online_gradients(...), ...)`: the two halves in one function, for one agent.
 
   Args:
     networks: the value and policy modules.
-    optimizer: TLaProp (or any optax transformation) over {"value", "policy"}.
-    agent: the hyper-parameters; floats may be traced.
-    method: the target update (n, tau, nu) and its rule (eps, warm start); may be traced.
+    spec: the agent's `AgentSpec`: its hyper-parameters (`agent`), TLaProp's settings
+      (`optimizer`), the target update with its rule (`method`) and which networks have a
+      target (`targets`); every float may be traced.
     state: the agent before the step.
     transition: s_t, a_t (sampled from the target policy), r_t, the bootstrap value at
       s_{t+1} (from `look_ahead`) and flags.
     baseline: the target outputs at s_t, carried from the previous step's `look_ahead`
       (`baseline(networks, target, s_0)` at the first state of the run).
     learning: optional boolean scalar; where false, the networks and their targets are
-      left unchanged (an agent that finished its budget). The select sits right after
-      each update, where XLA can fuse it into the update's own kernel.
-    targets: optional, which networks have a target network (`TargetNetworks`, traced);
-      one without uses its online parameters as its target. None: both have one.
+      left unchanged (an agent that finished its budget).
 
   Returns:
     The agent after the step (traces reset if the episode ended) and diagnostics.
   """
-  gradients = online_gradients(networks, agent, state, transition, baseline)
-  return learn(
-    optimizer,
-    agent,
-    method,
-    state,
-    gradients,
-    transition.episode_end,
-    learning=learning,
-    targets=targets,
-  )
+  gradients = online_gradients(networks, spec.agent, state, transition, baseline)
+  return learn(spec, state, gradients, transition.episode_end, learning=learning)
 
 
 def _sub(tsoft: tsoft_jax.TSoftState, network: str) -> tsoft_jax.TSoftState:

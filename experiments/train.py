@@ -84,8 +84,7 @@ def init_agent_carry(
   key = jax.random.PRNGKey(seed)
   key_net, key_env, key_run = jax.random.split(key, 3)
   key_run, key_act = jax.random.split(key_run)
-  optimizer = agent_lib.make_optimizer(spec.optimizer)
-  agent = agent_lib.init_agent(key_net, networks, optimizer, env.observation_size, spec.method.tau)
+  agent = agent_lib.init_agent(key_net, networks, spec, env.observation_size)
   env_state = env.reset(key_env)
   first = agent_lib.baseline(networks, agent.target, env_state.obs)
   n_fields = len(LOG_FIELDS)
@@ -99,20 +98,6 @@ def init_agent_carry(
     steps=jnp.zeros((), jnp.int32),
     current=jnp.zeros((n_fields,)),
     log=jnp.zeros((budget, n_fields)),
-  )
-
-
-def _update_one(networks, spec: AgentSpec, agent, transition, baseline, learning):
-  return agent_lib.agent_step(
-    networks,
-    agent_lib.make_optimizer(spec.optimizer),
-    spec.agent,
-    spec.method,
-    agent,
-    transition,
-    baseline,
-    learning=learning,
-    targets=spec.targets,
   )
 
 
@@ -167,7 +152,7 @@ def step_agents(
     terminated=env_state.terminated,
     episode_end=end,
   )
-  agent_state, info = jax.vmap(functools.partial(_update_one, networks))(
+  agent_state, info = jax.vmap(functools.partial(agent_lib.agent_step, networks))(
     specs, carry.agent, transition, carry.baseline, active
   )
   row = jax.vmap(_log_row_of)(env_state.reward, info)

@@ -11,7 +11,7 @@ import pytest
 import tsoft_jax
 from experiments import agent as A
 from experiments import distributions as D
-from experiments.config import AgentConfig, NetworkConfig, OptimizerConfig
+from experiments.config import AgentConfig, AgentSpec, NetworkConfig, OptimizerConfig
 from experiments.optim import tlaprop
 
 NET = NetworkConfig(hidden_layers=1, hidden_units=4)
@@ -24,9 +24,9 @@ S1 = jnp.array([0.1, 0.0, -0.4])
 
 def setup(method="t-soft", perturb=0.05):
   networks = A.make_networks(ACT, NET)
-  optimizer = A.make_optimizer(OptimizerConfig(learning_rate=1e-2))
   config = tsoft_jax.preset(method)
-  state = A.init_agent(jax.random.PRNGKey(0), networks, optimizer, OBS, config.tau)
+  spec = AgentSpec(config, AgentConfig(), OptimizerConfig(learning_rate=1e-2))
+  state = A.init_agent(jax.random.PRNGKey(0), networks, spec, OBS)
   # Targets a little away from the online nets, so every term of the step is non-trivial.
   noisy = jax.tree.map(
     lambda x: x + perturb * jax.random.normal(jax.random.PRNGKey(1), x.shape), state.target
@@ -42,7 +42,7 @@ def setup(method="t-soft", perturb=0.05):
     terminated=jnp.float32(0.0),
     episode_end=jnp.float32(0.0),
   )
-  return networks, optimizer, config, state, transition, base
+  return networks, spec, config, state, transition, base
 
 
 def reference_step(networks, agent_cfg, config, state, obs, action, reward, terminated,
@@ -95,11 +95,9 @@ def reference_step(networks, agent_cfg, config, state, obs, action, reward, term
 
 @pytest.mark.parametrize("method", ["t-soft", "hard"])
 def test_one_step_matches_the_reference(method):
-  networks, optimizer, config, state, tr, base = setup(method)
-  agent_cfg = AgentConfig()
-  new, info = jax.jit(
-    lambda s, t, b: A.agent_step(networks, optimizer, agent_cfg, config, s, t, b)
-  )(state, tr, base)
+  networks, spec, config, state, tr, base = setup(method)
+  agent_cfg = spec.agent
+  new, info = jax.jit(lambda s, t, b: A.agent_step(networks, spec, s, t, b))(state, tr, base)
   ref = reference_step(networks, agent_cfg, config, state, tr.obs, tr.action, tr.reward,
                        tr.terminated, base.policy, base.value, tr.next_value)  # fmt: skip
   np.testing.assert_allclose(info.td_error, ref["delta"], rtol=1e-5)
@@ -160,7 +158,7 @@ def test_lagged_baseline_in_the_authors_order(method):
 
   With `none` the baseline is the previous update's network: rho != 1 and d_t < 1.
   """
-  networks, optimizer, config, state, _, _ = setup(method, perturb=0.0)  # target = online
+  networks, spec, config, state, _, _ = setup(method, perturb=0.0)  # target = online
   agent_cfg = AgentConfig()
   steps = 5
   key = jax.random.PRNGKey(7)
@@ -170,7 +168,8 @@ def test_lagged_baseline_in_the_authors_order(method):
   ref_rho, ref_decay, ref_state = authors_loop(networks, agent_cfg, config, state, observations,
                                                noise, rewards)  # fmt: skip
 
-  step = jax.jit(lambda s, t, b: A.agent_step(networks, optimizer, agent_cfg, config, s, t, b))
+  spec = spec._replace(agent=agent_cfg)
+  step = jax.jit(lambda s, t, b: A.agent_step(networks, spec, s, t, b))
   look = jax.jit(lambda tgt, o: A.look_ahead(networks, tgt, o, o, jax.random.PRNGKey(0)))
   base = A.baseline(networks, state.target, observations[0])
   action = base.policy.loc + noise[0]
@@ -224,9 +223,10 @@ def test_importance_weights_on_crafted_values():
 
 
 def test_truncation_bootstraps_and_termination_does_not():
-  networks, optimizer, config, state, tr, base = setup()
+  networks, spec, _config, state, tr, base = setup()
   agent_cfg = AgentConfig(beta_td=0.0, beta_de=0.0)  # delta = delta0
-  step = jax.jit(lambda s, t, b: A.agent_step(networks, optimizer, agent_cfg, config, s, t, b))
+  spec = spec._replace(agent=agent_cfg)
+  step = jax.jit(lambda s, t, b: A.agent_step(networks, spec, s, t, b))
   v = float(networks.value.apply({"params": state.params["value"]}, tr.obs))
   v_next = float(tr.next_value)
   truncated = tr._replace(episode_end=jnp.float32(1.0))

@@ -12,7 +12,6 @@ import pytest
 from experiments import agent as A
 from experiments import selection
 from experiments.config import (
-  AgentConfig,
   StudyConfig,
   TargetNetworks,
   TaskConfig,
@@ -65,17 +64,14 @@ def test_agent_inputs_carry_the_conditions_per_agent():
 
 
 def test_a_network_without_a_target_uses_its_online_parameters():
-  networks, optimizer, config, state, tr, base = setup("soft")
+  networks, spec, _config, state, tr, base = setup("soft")
   step = jax.jit(
-    lambda s, t, b, targets: A.agent_step(
-      networks, optimizer, AgentConfig(), config, s, t, b, targets=targets
-    )
+    lambda s, t, b, targets: A.agent_step(networks, spec._replace(targets=targets), s, t, b)
   )
   both, _ = step(state, tr, base, TargetNetworks(1.0, 1.0))
   value_only, info = step(state, tr, base, TargetNetworks(1.0, 0.0))
-  plain, _ = jax.jit(
-    lambda s, t, b: A.agent_step(networks, optimizer, AgentConfig(), config, s, t, b)
-  )(state, tr, base)
+  # The spec's default: both networks with a target, as concrete values.
+  plain, _ = jax.jit(lambda s, t, b: A.agent_step(networks, spec, s, t, b))(state, tr, base)
   # Both networks with a target: the step as without the argument, to the bit.
   chex.assert_trees_all_equal(both.target, plain.target)
   chex.assert_trees_all_equal(value_only.params, plain.params)
