@@ -6,6 +6,9 @@ python -m experiments report DIR
 python -m experiments reproduce --out DIR [--budget-scale 0.1] [--max-steps N]
 python -m experiments merge PART PART ... --out DIR   (parts: disjoint seeds or methods)
 python -m experiments audit DIR [DIR ...]   (the numbers the reports round or do not print)
+python -m experiments leaf-stats DIR        (per-leaf t-soft statistics, from a checkpoint)
+python -m experiments selection run|report ...   (the appendix's CartPole selection study)
+python -m experiments offpolicy run|report ...   (soft vs t-soft in rejax's SAC and TD3)
 
 plot and report also take a folder of studies (reproduce's --out, one subfolder per study):
 they draw the paper's Figs. 4-7 over the subfolders named after their task, and report
@@ -134,6 +137,14 @@ def _study_args(p: argparse.ArgumentParser) -> None:
   p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
+# Subcommands with command lines of their own: (module, help).
+_DELEGATED = {
+  "offpolicy": ("experiments.offpolicy", "soft vs t-soft in rejax's SAC and TD3: run, report"),
+  "selection": ("experiments.selection", "the appendix's CartPole selection study: run, report"),
+  "leaf-stats": ("experiments.leaf_stats", "a study's per-leaf t-soft statistics (checkpoint)"),
+}
+
+
 def build_parser() -> argparse.ArgumentParser:
   from experiments.config import PAPER_TASKS, TASKS, StudyConfig
 
@@ -142,6 +153,10 @@ def build_parser() -> argparse.ArgumentParser:
     description="The t-soft paper's online actor-critic on Brax: studies, figures, reports.",
   )
   sub = parser.add_subparsers(dest="command", required=True)
+  for name, (_, text) in _DELEGATED.items():
+    # Their own parsers read the rest of the line (`python -m experiments offpolicy --help`).
+    delegated = sub.add_parser(name, help=text, add_help=False)
+    delegated.add_argument("rest", nargs=argparse.REMAINDER)
 
   run = sub.add_parser("run", help="run (or resume) one study: methods x seeds on one task")
   run.add_argument("--task", choices=TASKS, default="swingup")
@@ -233,6 +248,14 @@ def main(argv: list[str] | None = None) -> int:
   from experiments.config import StudyConfig
 
   args = build_parser().parse_args(argv)
+  if args.command in _DELEGATED:
+    import importlib
+
+    if args.command != "offpolicy":  # offpolicy silences what it needs itself, once it runs
+      from experiments import noise
+
+      noise.silence()
+    return importlib.import_module(_DELEGATED[args.command][0]).main(args.rest)
   # plot and report read the CSVs only: they import no physics engine.
   from experiments import results
 

@@ -1,6 +1,6 @@
 """The t-soft statistics of a study's final agents, leaf by leaf, from its checkpoint.
 
-python -m experiments.leaf_stats DIR [--out DIR/leaf_stats.md]
+python -m experiments leaf-stats DIR [--out DIR/leaf_stats.md]
 
 Per parameter leaf i and method (over the method's agents, medians with the range): the mean
 |theta_i - phi_i| between online and target network, Delta^2_i = mean (theta_i - phi_i)^2,
@@ -22,10 +22,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
-if __name__ == "__main__":
-  from experiments import noise
-
-  noise.silence()  # before the physics imports below (experiments/noise.py)
+if __name__ == "__main__":  # the old entry point: one line naming the command
+  sys.exit("python -m experiments.leaf_stats is now: python -m experiments leaf-stats DIR")
 
 from experiments import results, study
 from experiments.config import CHECKPOINT_FILE, CONFIG_FILE, config_from_dict
@@ -115,7 +113,7 @@ def _median_range(values: np.ndarray, fmt: str = ".2e") -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-  parser = argparse.ArgumentParser(prog="python -m experiments.leaf_stats", description=__doc__)
+  parser = argparse.ArgumentParser(prog="python -m experiments leaf-stats", description=__doc__)
   parser.add_argument("dir", type=Path)
   parser.add_argument("--out", type=Path, default=None, help="default: DIR/leaf_stats.md")
   args = parser.parse_args(argv)
@@ -126,7 +124,3 @@ def main(argv: list[str] | None = None) -> int:
   out.write_text(leaf_table(args.dir))
   print(out)
   return 0
-
-
-if __name__ == "__main__":
-  sys.exit(main())

@@ -7,8 +7,8 @@ agent), 1 (t-soft)} x reward corruption probability in {0, p} x seeds, all trace
 The outlier model (`CorruptedRewards`): with probability p (default 1%) the reward an agent
 learns from is multiplied by `scale` (default 100); the agent is evaluated on the clean task.
 
-  python -m experiments.offpolicy run --agent sac --task pendulum --steps 20000 --out DIR
-  python -m experiments.offpolicy report DIR    # DIR/offpolicy.md and figures, all subfolders
+  python -m experiments offpolicy run --agent sac --task pendulum --steps 20000 --out DIR
+  python -m experiments offpolicy report DIR    # DIR/offpolicy.md and figures, all subfolders
 """
 
 from __future__ import annotations
@@ -22,11 +22,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-# Before any import of jax, as `python -m experiments` does: one XLA CPU device per core.
-from experiments.xla_flags import apply_cpu_flags
-
-if __name__ == "__main__":
-  apply_cpu_flags()
+if __name__ == "__main__":  # the old entry point: one line naming the command
+  sys.exit("python -m experiments.offpolicy is now: python -m experiments offpolicy ...")
 
 import chex
 import jax
@@ -236,7 +233,7 @@ def _versions() -> dict[str, str | None]:
 
 def main(argv: list[str] | None = None) -> int:
   parser = argparse.ArgumentParser(
-    prog="python -m experiments.offpolicy",
+    prog="python -m experiments offpolicy",
     description=__doc__,
     formatter_class=argparse.RawDescriptionHelpFormatter,
   )
@@ -273,7 +270,3 @@ def main(argv: list[str] | None = None) -> int:
   )
   print(path)
   return 0
-
-
-if __name__ == "__main__":
-  sys.exit(main())

@@ -14,8 +14,8 @@ The paper's figure crosses object, n and nu with every tau (80 conditions); one 
 time is 17 conditions, 170 agents at 10 seeds, which one compiled program runs (the conditions
 are traced per-agent values: `experiments.config.method_spec`).
 
-  python -m experiments.selection run --out DIR [--episodes 150] [--max-steps N]
-  python -m experiments.selection report DIR       # DIR/selection.md and selection.png
+  python -m experiments selection run --out DIR [--episodes 150] [--max-steps N]
+  python -m experiments selection report DIR       # DIR/selection.md and selection.png
 """
 
 from __future__ import annotations
@@ -25,15 +25,12 @@ import math
 import sys
 from pathlib import Path
 
-# Before any import of jax, as `python -m experiments` does: one XLA CPU device per core.
-from experiments.xla_flags import apply_cpu_flags
-
-if __name__ == "__main__":
-  apply_cpu_flags()
+if __name__ == "__main__":  # the old entry point: one line naming the command
+  sys.exit("python -m experiments.selection is now: python -m experiments selection ...")
 
 import numpy as np
 
-from experiments.config import TASK_EPISODES, task_spec
+from experiments.config import TASK_EPISODES, StudyConfig, TaskConfig, task_spec
 from experiments.results.stats import holm, mean_ci, scores_by_method, welch_p_value
 
 # factor -> [(level, method name)]; the paper's choice of each factor is marked in PAPER_CHOICE.
@@ -170,7 +167,7 @@ def _figure(rows: list[dict], path: Path, task: str) -> None:
 
 def main(argv: list[str] | None = None) -> int:
   parser = argparse.ArgumentParser(
-    prog="python -m experiments.selection",
+    prog="python -m experiments selection",
     description=__doc__,
     formatter_class=argparse.RawDescriptionHelpFormatter,
   )
@@ -190,27 +187,30 @@ def main(argv: list[str] | None = None) -> int:
   if args.command == "report":
     print(write_report(args.dir))
     return 0
-  from experiments.__main__ import main as experiments_main
-
-  cli = [
-    "run",
-    "--task",
-    "cartpole",
-    "--methods",
-    ",".join(selection_methods()),
-    "--seeds",
-    args.seeds,
-    "--out",
-    str(args.out),
-  ]
-  cli += ["--episodes", args.episodes]  # the study CLI's own default is a short 20
-  if args.max_steps is not None:
-    cli += ["--max-steps", args.max_steps]
-  status = experiments_main(cli)
+  status = run_selection(
+    args.out, int(args.episodes), _optional_int(args.max_steps), int(args.seeds)
+  )
   if status == 0:
     print(write_report(args.out))
   return status
 
 
-if __name__ == "__main__":
-  sys.exit(main())
+def selection_study(episodes: int, max_steps: int | None, seeds: int) -> StudyConfig:
+  """The selection study: the cart-pole, the 17 conditions of `selection_methods`."""
+  task = TaskConfig("cartpole", episodes=episodes, max_steps=max_steps)
+  return StudyConfig(task=task, methods=selection_methods(), seeds=seeds)
+
+
+def run_selection(out: Path, episodes: int, max_steps: int | None, seeds: int) -> int:
+  """Runs (or resumes) the selection study into `out`, as `python -m experiments run` runs
+  a study (progress, checkpoints, config.json). Returns the exit status."""
+  from experiments import compat, noise, study
+
+  noise.silence()  # the known third-party messages a user cannot act on (experiments/noise.py)
+  compat.check_physics()
+  study.run_study(selection_study(episodes, max_steps, seeds), out)
+  return 0
+
+
+def _optional_int(text: str | None) -> int | None:
+  return None if text is None else int(text)

@@ -136,17 +136,19 @@ def test_report_refuses_a_study_without_the_conditions(tmp_path):
 
 def test_the_run_command_is_one_cartpole_study_of_the_17_conditions(tmp_path, monkeypatch):
   import experiments.__main__ as cli
+  from experiments import study
 
   seen = {}
-  monkeypatch.setattr(cli, "main", lambda argv: seen.setdefault("argv", argv) and 1)
-  assert selection.main(["run", "--out", str(tmp_path), "--max-steps", "5000"]) == 1
-  argv = seen["argv"]
-  assert argv[:3] == ["run", "--task", "cartpole"]
-  assert argv[argv.index("--methods") + 1].split(",") == list(selection.selection_methods())
-  assert argv[argv.index("--max-steps") + 1] == "5000"
-  assert argv[argv.index("--seeds") + 1] == "10"
+  monkeypatch.setattr(study, "run_study", lambda config, out: seen.update(config=config, out=out))
+  monkeypatch.setattr(selection, "write_report", lambda out: "report")
+  # Through the one command line, which hands the rest of the line to selection's parser.
+  assert cli.main(["selection", "run", "--out", str(tmp_path), "--max-steps", "5000"]) == 0
+  config = seen["config"]
+  assert seen["out"] == tmp_path and config.task.task == "cartpole"
+  assert config.methods == selection.selection_methods() and len(config.methods) == 17
+  assert (config.task.max_steps, config.seeds) == (5000, 10)
   # The cart-pole's budget, not the study CLI's short default of 20 episodes.
-  assert argv[argv.index("--episodes") + 1] == "150"
+  assert config.task.episode_budget == 150
   # The study CLI takes the variants, and names a bad one in one line.
   from experiments.__main__ import build_parser
 

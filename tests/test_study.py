@@ -4,6 +4,7 @@ import io
 import json
 import shutil
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -376,6 +377,25 @@ def test_leaf_stats_reads_a_studys_checkpoint(tmp_path, capsys):
   rows = [line for line in text.splitlines() if line.startswith("| `['value']['value']['kernel']`")]
   assert len(rows) == 1 and rows[0].split(" | ")[1] == "8"  # the 8 hidden units
   assert leaf_stats.main([str(tmp_path)]) == 2 and "no checkpoint" in capsys.readouterr().err
+  # The one command line's subcommand is the same program.
+  (out / "leaf_stats.md").unlink()
+  assert cli.main(["leaf-stats", str(out)]) == 0 and (out / "leaf_stats.md").read_text() == text
+
+
+@pytest.mark.parametrize(
+  ("module", "command"),
+  [("offpolicy", "offpolicy"), ("selection", "selection"), ("leaf_stats", "leaf-stats")],
+)
+def test_the_old_entry_points_name_the_new_command(module, command):
+  old = subprocess.run(
+    [sys.executable, "-m", f"experiments.{module}", "run"], capture_output=True, text=True,
+    cwd=Path(__file__).resolve().parent.parent,
+  )  # fmt: skip
+  assert old.returncode == 1 and old.stdout == ""
+  assert old.stderr.strip().splitlines() == [
+    f"python -m experiments.{module} is now: python -m experiments {command}"
+    + (" DIR" if command == "leaf-stats" else " ...")
+  ]
 
 
 def test_every_committed_config_reads_as_the_rule_it_ran():

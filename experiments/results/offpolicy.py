@@ -1,6 +1,6 @@
 """The off-policy study's report: soft vs t-soft in rejax's SAC and TD3, clean and corrupted.
 
-Reads every `evals.csv` under a folder (`python -m experiments.offpolicy run` writes one per
+Reads every `evals.csv` under a folder (`python -m experiments offpolicy run` writes one per
 agent and task) and writes `offpolicy.md` and one figure per (agent, task).
 """
 
