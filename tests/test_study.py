@@ -336,21 +336,19 @@ def test_checkpoints_of_mjx_states_round_trip(tmp_path):
 
 
 def test_one_study_compares_two_rules_side_by_side_from_the_command_line(tmp_path):
-  """t-soft[rule=paper] and t-soft[rule=mdrl] as two methods of one study: the labels carry
-  through the CSVs and the summary, the paper's agents are those of the default t-soft, and
+  """t-soft (the study's default rule, the paper's), t-soft[rule=paper] and
+  t-soft[rule=mdrl;...] as three methods of one study (one compiled program): the labels
+  carry through the CSVs and the summary, the paper-rule agents repeat the default's, and
   the MDRL rule's differ from them."""
-  base, both = tmp_path / "base", tmp_path / "both"
-  assert cli.main(["run", *TINY, "--out", str(base)]) == 0
-  methods = "t-soft[rule=paper],t-soft[rule=mdrl;nu=1,tau=0.5]"
-  args = [*TINY[: TINY.index("--methods") + 1], methods, *TINY[TINY.index("--methods") + 2 :]]
-  assert cli.main(["run", *args, "--out", str(both)]) == 0
+  both = tmp_path / "both"
+  methods = "t-soft,t-soft[rule=paper],t-soft[rule=mdrl;nu=1,tau=0.5]"
+  at = TINY.index("--methods")
+  assert cli.main(["run", *TINY[: at + 1], methods, *TINY[at + 2 :], "--out", str(both)]) == 0
   written = json.loads((both / "config.json").read_text())["study"]
-  assert written["methods"] == ["t-soft[rule=paper]", "t-soft[rule=mdrl;nu=1,tau=0.5]"]
+  assert written["methods"] == ["t-soft", "t-soft[rule=paper]", "t-soft[rule=mdrl;nu=1,tau=0.5]"]
   assert written["target_rule"] == "paper"
   rows = results.read_csv(both / "episodes.csv")
-  by_method = lambda rows, m: [r for r in rows if r["method"] == m]
-  paper, mdrl = (by_method(rows, m) for m in written["methods"])
-  default = by_method(results.read_csv(base / "episodes.csv"), "t-soft")
+  default, paper, mdrl = ([r for r in rows if r["method"] == m] for m in written["methods"])
   assert len(paper) == len(mdrl) == len(default) == 4
   strip = lambda rs: [{k: v for k, v in r.items() if k != "method"} for r in rs]
   assert strip(paper) == strip(default)
