@@ -30,12 +30,23 @@ import tsoft_jax
 BACKENDS = ("generalized", "positional", "spring", "mjx")
 
 
+class ReplayTask(NamedTuple):
+  """How the replay agents (rejax's SAC and TD3, `python -m experiments offpolicy`) make a
+  task: `rejax.compat.create(env, backend=...)`, evaluated over `eval_episodes` episodes."""
+
+  env: str
+  backend: str | None = None
+  eval_episodes: int = 4
+
+
 @dataclasses.dataclass(frozen=True)
 class TaskSpec:
   """One task: everything every layer (environments, config, CLI, reports) reads about it.
 
   Adding a task is one row of `TASK_TABLE` (plus its environment class in
-  `experiments.envs` if it is a rebuild rather than one of Brax's own environments).
+  `experiments.envs` if it is a rebuild rather than one of Brax's own environments). The
+  table serves every agent family: the paper's online actor-critic runs the `online` tasks
+  (`TASKS`), the replay agents those with a `replay` entry (`REPLAY_TASKS`).
 
   Attributes:
     name: the task's name in configs, the CLI and results folders.
@@ -54,6 +65,8 @@ class TaskSpec:
     optimum_score: where a task has a known global optimum, the return at or above which
       an episode reached it (the reports count the agents that get there, the paper's
       claim about DoublePendulum); None where it is not known.
+    online: whether the online actor-critic (`python -m experiments run`) runs it.
+    replay: how the replay agents make it, or None where they do not run it.
   """
 
   name: str
@@ -64,6 +77,8 @@ class TaskSpec:
   success_score: float | None = None
   episode_length: int = 1000
   optimum_score: float | None = None
+  online: bool = True
+  replay: ReplayTask | None = None
 
 
 TASK_TABLE: dict[str, TaskSpec] = {
@@ -85,9 +100,21 @@ TASK_TABLE: dict[str, TaskSpec] = {
       optimum_score=9000.0,
     ),
     TaskSpec(
-      "halfcheetah", env="halfcheetah", episodes=1500, backend="spring", success_score=500.0
+      "halfcheetah",
+      env="halfcheetah",
+      episodes=1500,
+      backend="spring",
+      success_score=500.0,
+      replay=ReplayTask("brax/halfcheetah", backend="spring", eval_episodes=4),
     ),
-    TaskSpec("ant", env="ant", episodes=1500, backend="spring", success_score=1000.0),
+    TaskSpec(
+      "ant",
+      env="ant",
+      episodes=1500,
+      backend="spring",
+      success_score=1000.0,
+      replay=ReplayTask("brax/ant", backend="spring", eval_episodes=4),
+    ),
     # The appendix's cart-pole (PyBullet's CartPoleContinuousBulletEnv-v0, 200-step episodes);
     # its budget is not stated in the paper: 150 episodes (the Swingup budget) is our choice.
     # Success 190: the registration's reward_threshold.
@@ -100,18 +127,33 @@ TASK_TABLE: dict[str, TaskSpec] = {
       success_score=190.0,
       episode_length=200,
     ),
+    # gymnax's Pendulum-v1, for the replay agents only (200-step episodes; 60 episodes are
+    # the 12,000 steps of the committed off-policy study).
+    TaskSpec(
+      "pendulum",
+      env="Pendulum-v1",
+      episodes=60,
+      backend="gymnax",
+      in_paper=False,
+      episode_length=200,
+      online=False,
+      replay=ReplayTask("Pendulum-v1", eval_episodes=16),
+    ),
   )
 }
-TASKS = tuple(TASK_TABLE)
+TASKS = tuple(name for name, spec in TASK_TABLE.items() if spec.online)
+REPLAY_TASKS = tuple(name for name, spec in TASK_TABLE.items() if spec.replay is not None)
 PAPER_TASKS = tuple(name for name, spec in TASK_TABLE.items() if spec.in_paper)
-DEFAULT_BACKENDS: dict[str, str] = {name: spec.backend for name, spec in TASK_TABLE.items()}
-TASK_EPISODES: dict[str, int] = {name: spec.episodes for name, spec in TASK_TABLE.items()}
+DEFAULT_BACKENDS: dict[str, str] = {name: TASK_TABLE[name].backend for name in TASKS}
+TASK_EPISODES: dict[str, int] = {name: TASK_TABLE[name].episodes for name in TASKS}
 
 
-def task_spec(name: str) -> TaskSpec:
-  """The `TaskSpec` of a task; ValueError listing the valid names for an unknown one."""
-  if name not in TASK_TABLE:
-    raise ValueError(f"unknown task {name!r}; valid: {', '.join(TASKS)}")
+def task_spec(name: str, *, replay: bool = False) -> TaskSpec:
+  """The `TaskSpec` of a task the online actor-critic runs (`replay=True`: one the replay
+  agents run); ValueError listing the valid names for any other."""
+  valid = REPLAY_TASKS if replay else TASKS
+  if name not in valid:
+    raise ValueError(f"unknown task {name!r}; valid: {', '.join(valid)}")
   return TASK_TABLE[name]
 
 

@@ -31,13 +31,9 @@ import jax.numpy as jnp
 from flax import struct
 
 import tsoft_jax
+from experiments.config import REPLAY_TASKS, task_spec
 
 # task -> (rejax environment name, its keyword arguments, evaluation episodes)
-TASKS: dict[str, tuple[str, dict, int]] = {
-  "pendulum": ("Pendulum-v1", {}, 16),
-  "halfcheetah": ("brax/halfcheetah", {"backend": "spring"}, 4),
-  "ant": ("brax/ant", {"backend": "spring"}, 4),
-}
 AGENTS = ("sac", "td3")
 EVALS_FILE = "evals.csv"
 EVAL_FIELDS = ("return", "rate_mean", "rate_min", "rate_max", "divergence", "q_target")
@@ -104,10 +100,8 @@ def make_study(
 
   if agent not in AGENTS:
     raise ValueError(f"unknown agent {agent!r}; valid: {', '.join(AGENTS)}")
-  if task not in TASKS:
-    raise ValueError(f"unknown task {task!r}; valid: {', '.join(TASKS)}")
-  env_name, env_kwargs, eval_episodes = TASKS[task]
-  clean_env, clean_params = create(env_name, **env_kwargs)
+  env_name, backend, eval_episodes = task_spec(task, replay=True).replay  # ValueError: valid
+  clean_env, clean_params = create(env_name, **({"backend": backend} if backend else {}))
   env = CorruptedRewards(clean_env)
   rule_kw = tsoft_jax.RULES[rule]
   cls = {"sac": TSoftSAC, "td3": TSoftTD3}[agent]
@@ -240,7 +234,7 @@ def main(argv: list[str] | None = None) -> int:
   sub = parser.add_subparsers(dest="command", required=True)
   r = sub.add_parser("run", help="one (agent, task): soft/t-soft x clean/corrupted x seeds")
   r.add_argument("--agent", choices=AGENTS, required=True)
-  r.add_argument("--task", choices=tuple(TASKS), required=True)
+  r.add_argument("--task", choices=REPLAY_TASKS, required=True)
   r.add_argument("--steps", type=int, required=True, help="environment steps per agent")
   r.add_argument("--eval-every", type=int, default=None, help="default: steps / 10")
   r.add_argument("--seeds", type=int, default=10)

@@ -113,3 +113,20 @@ def test_a_part_of_a_study_runs_its_own_seeds():
   assert seeds.tolist() == [3, 4, 3, 4]
   with pytest.raises(ValueError, match="first_seed"):
     StudyConfig(first_seed=-1)
+
+
+def test_one_task_table_serves_both_agent_families():
+  from experiments.config import REPLAY_TASKS, TASK_TABLE, TASKS, task_spec
+
+  assert TASKS == ("swingup", "double_pendulum", "halfcheetah", "ant", "cartpole")
+  assert REPLAY_TASKS == ("halfcheetah", "ant", "pendulum")
+  assert set(TASK_TABLE) == set(TASKS) | set(REPLAY_TASKS)
+  assert task_spec("halfcheetah") is task_spec("halfcheetah", replay=True)
+  assert task_spec("pendulum", replay=True).replay == ("Pendulum-v1", None, 16)
+  assert task_spec("ant", replay=True).replay == ("brax/ant", "spring", 4)
+  with pytest.raises(ValueError, match="valid: swingup, double_pendulum"):
+    task_spec("pendulum")  # the online actor-critic does not run it
+  with pytest.raises(ValueError, match="valid: halfcheetah, ant, pendulum"):
+    task_spec("swingup", replay=True)
+  with pytest.raises(ValueError, match="unknown task 'pendulum'"):
+    StudyConfig(task=TaskConfig("pendulum"))

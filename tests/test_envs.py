@@ -29,6 +29,9 @@ def test_every_task_of_the_table_names_an_environment():
   from experiments.envs import REBUILT_ENVS
 
   for spec in TASK_TABLE.values():
+    if not spec.online:  # the replay agents' own tasks (gymnax's Pendulum)
+      assert spec.replay is not None, spec
+      continue
     assert spec.env in REBUILT_ENVS or spec.env in brax_envs._envs, spec
     assert spec.backend in BACKENDS and spec.episodes > 0, spec
 
