@@ -163,11 +163,16 @@ def run(
   seeds: int,
   prob: float,
   scale: float,
+  tau: float = 0.005,
+  rule: str = "paper",
 ) -> Path:
-  """Runs soft and t-soft x clean and corrupted x seeds in one program; writes evals.csv."""
+  """Runs soft and t-soft x clean and corrupted x seeds in one program; writes evals.csv
+  and a config.json with what ran (tau, rule, learning_starts, commit, machine)."""
+  from experiments.study import machine_description, source_revision
+
   out_dir = Path(out_dir)
   out_dir.mkdir(parents=True, exist_ok=True)
-  algo, train = make_study(agent, task, steps, eval_every, scale=scale)
+  algo, train = make_study(agent, task, steps, eval_every, tau=tau, rule=rule, scale=scale)
   conditions = [(nu, p) for nu in (math.inf, 1.0) for p in (0.0, prob)]
   grid = [(nu, p, s) for nu, p in conditions for s in range(seeds)]
   nus = jnp.array([g[0] for g in grid], jnp.float32)
@@ -197,9 +202,9 @@ def run(
     steps=steps,
     eval_every=eval_every,
     seeds=seeds,
-    tau=0.005,
+    tau=tau,
     nu_tsoft=1.0,
-    rule="paper",
+    rule=rule,
     corruption=dict(
       prob=prob,
       scale=scale,
@@ -212,6 +217,8 @@ def run(
     wall_s=round(wall_s, 1),
     agent_steps_per_s=round(len(grid) * steps / (wall_s - compile_s)),
     versions=_versions(),
+    source=source_revision(),
+    machine=machine_description(),
     date=time.strftime("%Y-%m-%d"),
   )
   (out_dir / "config.json").write_text(json.dumps(config, indent=2) + "\n")
@@ -223,6 +230,16 @@ def _versions() -> dict[str, str | None]:
 
   names = ("jax", "jaxlib", "flax", "optax", "rejax", "gymnax", "brax", "mujoco")
   return {**installed_versions(names), "tsoft_jax": tsoft_jax.__version__}
+
+
+def _rate(text: str) -> float:
+  try:
+    value = float(text)
+  except ValueError:
+    value = math.nan
+  if not 0.0 < value <= 1.0:
+    raise argparse.ArgumentTypeError(f"expected a rate in (0, 1], got {text!r}")
+  return value
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -240,6 +257,9 @@ def main(argv: list[str] | None = None) -> int:
   r.add_argument("--seeds", type=int, default=10)
   r.add_argument("--prob", type=float, default=0.01, help="outlier probability (default 1%%)")
   r.add_argument("--scale", type=float, default=100.0, help="outlier factor (default 100)")
+  r.add_argument("--tau", type=_rate, default=0.005, help="target rate, in (0, 1] (default 0.005)")
+  r.add_argument("--rule", choices=tuple(tsoft_jax.RULES), default="paper",
+                 help="t-soft's rule (default: the paper's)")  # fmt: skip
   r.add_argument("--out", type=Path, required=True)
   rep = sub.add_parser("report", help="offpolicy.md and figures over a folder of runs")
   rep.add_argument("dir", type=Path)
@@ -261,6 +281,8 @@ def main(argv: list[str] | None = None) -> int:
     seeds=args.seeds,
     prob=args.prob,
     scale=args.scale,
+    tau=args.tau,
+    rule=args.rule,
   )
   print(path)
   return 0

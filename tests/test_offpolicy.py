@@ -1,5 +1,7 @@
 """The off-policy study: the outlier model, one tiny run of the whole program, its report."""
 
+import json
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -57,15 +59,20 @@ def test_corruption_rate_is_the_probability():
 def test_a_tiny_study_runs_and_reports(tmp_path):
   out = tmp_path / "sac_pendulum"
   path = offpolicy.run(
-    "sac", "pendulum", out, steps=512, eval_every=256, seeds=2, prob=0.01, scale=100.0
-  )
+    "sac", "pendulum", out, steps=512, eval_every=256, seeds=2, prob=0.01, scale=100.0,
+    tau=0.01, rule="mdrl",
+  )  # fmt: skip
+  # config.json records what ran: tau, the rule, rejax's learning_starts, commit and machine.
+  written = json.loads((out / "config.json").read_text())
+  assert (written["tau"], written["rule"], written["learning_starts"]) == (0.01, "mdrl", 2048)
+  assert set(written["source"]) == {"git_commit", "git_dirty"} and written["machine"]["cpu"]
   rows = report.read_csv(path)
   # soft / t-soft x clean / corrupted x 2 seeds, 3 evaluations each (before, 256, 512).
   assert len(rows) == 2 * 2 * 2 * 3
   assert {r["method"] for r in rows} == {"soft", "t-soft"}
   assert {float(r["corruption"]) for r in rows} == {0.0, 0.01}
   soft_rates = {float(r["rate_mean"]) for r in rows if r["method"] == "soft"}
-  assert soft_rates == {0.005}  # nu = inf: tau itself (written with 6 digits)
+  assert soft_rates == {0.01}  # nu = inf: tau itself (written with 6 digits)
   summary = report.write_report(tmp_path).read_text()
   # Each row's final scores: per seed the mean clean return of the last evaluations (here
   # the last 2 of 3), then the mean and 95% CI over seeds, as the report prints them.
@@ -88,7 +95,7 @@ def test_a_tiny_study_runs_and_reports(tmp_path):
   assert "| sac | pendulum | clean | — | — | — |" in summary
   assert "| sac | pendulum | 512 | 256 | 8 |" in summary  # the run's budget, from config.json
   # The heading's tau and nu come from the runs' config.json, not from the report's text.
-  assert summary.startswith("# Soft vs t-soft in rejax's SAC and TD3 (tau = 0.005, nu = 1),")
+  assert summary.startswith("# Soft vs t-soft in rejax's SAC and TD3 (tau = 0.01, nu = 1),")
   configs = {
     ("sac", "a"): {"tau": 0.005, "nu_tsoft": 1.0},
     ("td3", "b"): {"tau": 0.01, "nu_tsoft": 1.0},
