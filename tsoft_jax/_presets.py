@@ -12,6 +12,7 @@ import jax.numpy as jnp
 
 from tsoft_jax import _validation
 from tsoft_jax._rule import RULES
+from tsoft_jax._update import tsoft_periodic_update
 
 
 class TargetUpdateConfig(NamedTuple):
@@ -73,8 +74,6 @@ class TargetUpdateConfig(NamedTuple):
       >>> new["w"].tolist()
       [0.5, 0.5]
     """
-    from tsoft_jax._update import tsoft_periodic_update
-
     return tsoft_periodic_update(
       online, target, state, step, self.period, self.tau, self.nu,
       eps=self.eps, warm_start=self.warm_start,
