@@ -2,7 +2,7 @@
 
 On one task (default Ant) with 40 agents (4 methods x 10 seeds), it measures:
   training      agent-steps/s of the compiled chunk (act, physics, learn, both targets),
-                with the agents sharded over all devices (`train.agent_sharding`) and, in
+                with the agents sharded over all devices (`engine.agent_sharding`) and, in
                 the same process, on one device;
   physics-only  env steps/s of the same environments at the same batch and sharding,
                 random actions, stepped as the training program steps them
@@ -60,8 +60,9 @@ import numpy as np  # noqa: E402
 from benchmarks.bench_update import timed, timed_chunk  # noqa: E402
 from experiments.compat import exit_if_unsupported  # noqa: E402
 from experiments.config import TASK_EPISODES, StudyConfig, TaskConfig  # noqa: E402
+from experiments.engine import agent_sharding  # noqa: E402
 from experiments.study import resolved  # noqa: E402
-from experiments.train import agent_sharding, make_train  # noqa: E402
+from experiments.train import make_train  # noqa: E402
 
 
 def copy_bandwidth(n_floats: int) -> float:

@@ -55,7 +55,7 @@ def main() -> None:
   kw = {}
   devices = 1
   try:
-    from experiments.train import agent_sharding
+    from experiments.engine import agent_sharding
   except ImportError:  # a revision without sharding
     pass
   else:

@@ -336,7 +336,7 @@ def main(argv: list[str] | None = None) -> int:
       print(f"combined: {path}")
     return 0
   except (ValueError, compat.UnsupportedPhysicsError) as error:
-    # ValueError: bad input or a folder holding another study (study.StudyMismatchError).
+    # ValueError: bad input or a folder holding another study (engine.StudyMismatchError).
     print(f"error: {error}", file=sys.stderr)
     return 2
   except KeyboardInterrupt:

@@ -25,7 +25,7 @@ import numpy as np
 if __name__ == "__main__":  # the old entry point: one line naming the command
   sys.exit("python -m experiments.leaf_stats is now: python -m experiments leaf-stats DIR")
 
-from experiments import results, study
+from experiments import engine, results, study
 from experiments.config import CHECKPOINT_FILE, CONFIG_FILE, config_from_dict
 from experiments.train import make_train
 
@@ -37,7 +37,7 @@ def leaf_table(out_dir: Path) -> str:
   )
   trainer = make_train(config)
   seeds, specs = config.agent_inputs()
-  carry, _ = study.load_checkpoint(out_dir, jax.eval_shape(trainer.init, seeds, specs))
+  carry, _ = engine.load_checkpoint(out_dir, jax.eval_shape(trainer.init, seeds, specs))
   agent = jax.device_get(carry.agent)
   eps = np.asarray(specs.method.eps)
   warm = np.asarray(specs.method.warm_start) != 0

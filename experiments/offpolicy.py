@@ -168,7 +168,7 @@ def run(
 ) -> Path:
   """Runs soft and t-soft x clean and corrupted x seeds in one program; writes evals.csv
   and a config.json with what ran (tau, rule, learning_starts, commit, machine)."""
-  from experiments.study import machine_description, source_revision
+  from experiments.engine import machine_description, source_revision
 
   out_dir = Path(out_dir)
   out_dir.mkdir(parents=True, exist_ok=True)

@@ -23,21 +23,19 @@ the trace decay d_t (episode means).
 from __future__ import annotations
 
 import functools
-from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from experiments import agent as agent_lib
 from experiments import distributions
 from experiments.config import LOG_FIELDS, SUMMED_LOG_FIELDS, AgentSpec, StudyConfig
 from experiments.envs import EnvState, EpisodicEnv, make_env
 
-__all__ = ["AgentCarry", "Trainer", "agent_sharding", "make_train"]
+__all__ = ["AgentCarry", "Trainer", "make_train"]
 
 
 @struct.dataclass
@@ -250,30 +248,3 @@ def make_train(config: StudyConfig) -> Trainer:
     evaluate=evaluate,
     max_steps=max_steps,
   )
-
-
-def agent_sharding(n_agents: int, devices: Sequence[jax.Device] | None = None) -> NamedSharding:
-  """Shards a leading agent axis over the devices: one program, each device its agents.
-
-  Every array of a study (the seeds, the `AgentSpec`s, the carry, the test scores) has
-  the agents on its leading axis, so one `NamedSharding` serves as the `in_shardings`
-  and `out_shardings` of `init`, `run_chunk` and `evaluate`. The agents are independent:
-  the only cross-device value is whether any episode ended (`EpisodicEnv.step_many`).
-  The numbers are one device's to float rounding per step (the partitioned kernels round
-  a few operations differently, which over a long run grows into another sample of the
-  same study: compare runs made on the same number of devices). The agents are split over
-  the largest number
-  of the devices that divides their count. On a CPU, more than one device needs
-  `XLA_FLAGS=--xla_force_host_platform_device_count=N` before JAX starts (the CLI sets it
-  to the number of cores).
-
-  Args:
-    n_agents: the length of the agent axis.
-    devices: the devices to use; default `jax.devices()`.
-  """
-  devices = list(jax.devices() if devices is None else devices)
-  if n_agents < 1 or not devices:
-    raise ValueError(f"need at least one agent and one device, got {n_agents} and {devices}")
-  count = max(d for d in range(1, len(devices) + 1) if n_agents % d == 0)
-  mesh = Mesh(np.array(devices[:count]), ("agents",))
-  return NamedSharding(mesh, PartitionSpec("agents"))

@@ -3,7 +3,7 @@
 Measured on the 2-core CPU (benchmarks/bench_train.py, benchmarks/RESULTS.md):
 
 - `--xla_force_host_platform_device_count=<cores>`: one XLA CPU device per core. A study
-  shards its agents over the devices (`experiments.train.agent_sharding`), so each core runs
+  shards its agents over the devices (`experiments.engine.agent_sharding`), so each core runs
   its share of the agents as its own program, which is faster than one device's threads
   splitting every kernel.
 - `--xla_cpu_copy_insertion_use_region_analysis=true`: a finer analysis of which

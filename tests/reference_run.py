@@ -55,7 +55,7 @@ def run(sharded: bool = False, rule: str = "mdrl") -> dict:
   init, run_chunk = jax.jit(trainer.init), jax.jit(trainer.run_chunk)
   devices = 1
   if sharded:
-    from experiments.train import agent_sharding
+    from experiments.engine import agent_sharding
 
     sharding = agent_sharding(len(config.grid))
     devices = len(sharding.mesh.devices.flat)

@@ -75,7 +75,7 @@ def test_cpu_flags_keep_what_the_caller_set():
 def test_agent_sharding_on_one_device_and_a_bad_count():
   import jax
 
-  from experiments.train import agent_sharding
+  from experiments.engine import agent_sharding
 
   one = jax.devices()[:1]
   sharding = agent_sharding(7, devices=one)

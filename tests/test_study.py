@@ -14,7 +14,7 @@ import pytest
 import tsoft_jax
 from experiments import __main__ as cli
 from experiments import config as config_lib
-from experiments import results, study
+from experiments import engine, results, study
 
 TINY = [
     "--task", "swingup", "--backend", "generalized", "--methods", "none,t-soft", "--seeds", "2",
@@ -121,7 +121,7 @@ def test_resume_equals_uninterrupted(tmp_path):
       "started": written["started"],
     }
   ]
-  assert resumed["machine"] == study.machine_description() and resumed["machine"]["cpu"]
+  assert resumed["machine"] == engine.machine_description() and resumed["machine"]["cpu"]
   assert resumed["started"] >= written["started"]
   assert json.loads((tmp_path / "whole" / "config.json").read_text())["earlier_runs"] == []
 
@@ -155,7 +155,7 @@ def test_a_step_cap_ends_every_agent_at_its_cap(tmp_path):
 def test_ctrl_c_leaves_a_usable_checkpoint(tmp_path, monkeypatch):
   config = tiny_config()
   whole = study.run_study(config, tmp_path / "whole", progress=False)
-  real_save = study.save_checkpoint
+  real_save = engine.save_checkpoint
   calls = []
 
   def interrupting_save(*args, **kwargs):
@@ -164,10 +164,10 @@ def test_ctrl_c_leaves_a_usable_checkpoint(tmp_path, monkeypatch):
     if len(calls) == 2:
       raise KeyboardInterrupt
 
-  monkeypatch.setattr(study, "save_checkpoint", interrupting_save)
+  monkeypatch.setattr(engine, "save_checkpoint", interrupting_save)
   with pytest.raises(KeyboardInterrupt):
     study.run_study(config, tmp_path / "killed", progress=False)
-  monkeypatch.setattr(study, "save_checkpoint", real_save)
+  monkeypatch.setattr(engine, "save_checkpoint", real_save)
   done = study.run_study(config, tmp_path / "killed", progress=False)
   assert done["finished"]
   np.testing.assert_array_equal(done["scores"], whole["scores"])
@@ -228,11 +228,11 @@ def test_a_study_run_in_parts_merges_into_the_whole_study(tmp_path, capsys):
   # Seeds 0-1 (the tiny study), 1-2 and 2-3: one compiled program for all three (the seeds
   # are traced), and each agent's rows depend on its seed alone, not on its batch-mates.
   whole, shifted, later = tmp_path / "seeds0-1", tmp_path / "seeds1-2", tmp_path / "seeds2-3"
-  compiles = study.compiled_study.cache_info().misses
+  compiles = engine.compiled_program.cache_info().misses
   for first, out in ((0, whole), (1, shifted), (2, later)):
     assert cli.main(["run", *TINY, "--first-seed", str(first), "--out", str(out)]) == 0
   assert (
-    study.compiled_study.cache_info().misses - compiles <= 1
+    engine.compiled_program.cache_info().misses - compiles <= 1
   )  # 0 if an earlier test compiled it
   rows = {out: results.read_csv(out / "episodes.csv") for out in (whole, shifted, later)}
   seed = lambda out, s: [r for r in rows[out] if r["seed"] == str(s)]
@@ -324,15 +324,15 @@ def test_checkpoints_of_mjx_states_round_trip(tmp_path):
   trainer = make_train(config)
   seeds, methods = config.agent_inputs()
   carry = jax.jit(trainer.init)(seeds, methods)
-  study.save_checkpoint(tmp_path, carry, 3)
+  engine.save_checkpoint(tmp_path, carry, 3)
   fresh_template = jax.eval_shape(make_train(config).init, seeds, methods)
-  restored, chunks = study.load_checkpoint(tmp_path, fresh_template)
+  restored, chunks = engine.load_checkpoint(tmp_path, fresh_template)
   assert chunks == 3
   for a, b in zip(jax.tree.leaves(restored), jax.tree.leaves(carry), strict=True):
     np.testing.assert_array_equal(a, b)
   other = jax.eval_shape(trainer.init, seeds[:2], jax.tree.map(lambda x: x[:2], methods))
-  with pytest.raises(study.StudyMismatchError):
-    study.load_checkpoint(tmp_path, other)
+  with pytest.raises(engine.StudyMismatchError):
+    engine.load_checkpoint(tmp_path, other)
 
 
 def test_one_study_compares_two_rules_side_by_side_from_the_command_line(tmp_path):
@@ -422,7 +422,7 @@ def test_every_committed_config_reads_as_the_rule_it_ran():
 
 def test_progress_extrapolates_the_slowest_agent_not_the_mean():
   stream = io.StringIO()
-  bar = study.Progress(stream=stream)
+  bar = engine.Progress(stream=stream)
   bar.start = time.perf_counter() - 100.0  # 100 s in
   # The mean share is at 90% but the slowest agent at 50%: the study needs another 100 s,
   # not the 11 s that the mean would say.

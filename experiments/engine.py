@@ -1,0 +1,520 @@
+"""The study engine: one host loop for every agent family.
+
+A family (the paper's actor-critic in `experiments.study`, rejax's SAC and TD3 in
+`experiments.offpolicy`) supplies a `Family`: jittable functions over a leading agent
+axis (init, one chunk of steps, an evaluation) and a few host-side hooks (its progress
+counts, how its results are written, what its checkpoint keeps). `run(family, out_dir)`
+gives every family the same things:
+
+- the functions compiled once, the agents sharded over the devices (`agent_sharding`);
+- a progress line after each chunk with agent-steps/s and the time remaining;
+- an atomic checkpoint of the whole carry after each chunk, and a resume from it that ends
+  with the results of an uninterrupted run (Ctrl-C and `kill -9` leave it usable);
+- `config.json`: the study as the family describes it, and the provenance of what ran
+  (commit, versions, machine, start of each stretch, earlier stretches of a resumed study).
+
+The engine knows nothing of any agent: a new family is a new `Family`, a new rule for all
+of them (a lock, a checksum) is one change here.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import datetime
+import functools
+import json
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import serialization
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+import tsoft_jax
+from experiments.compat import installed_versions
+from experiments.config import CHECKPOINT_FILE, CONFIG_FILE
+
+__all__ = [
+  "CHECKPOINT_FILE",
+  "CONFIG_FILE",
+  "Counts",
+  "Family",
+  "Progress",
+  "StudyMismatchError",
+  "agent_sharding",
+  "compile_family",
+  "compiled_program",
+  "load_checkpoint",
+  "machine_description",
+  "package_versions",
+  "prepare_out_dir",
+  "run",
+  "save_checkpoint",
+  "source_revision",
+]
+
+
+class StudyMismatchError(ValueError):
+  """The output folder holds a different study's checkpoint."""
+
+
+class Counts(NamedTuple):
+  """A carry's progress, read on the host after each chunk.
+
+  share: the agents' mean share of their budgets done (0..1); slowest: the smallest share
+  (the study ends with it); items: what the progress line counts (episodes, evaluations);
+  steps: environment steps taken, summed over agents; finished: every agent is done.
+  """
+
+  share: float
+  slowest: float
+  items: int
+  steps: int
+  finished: bool
+
+
+def _identity(tree, template=None):
+  return tree
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Family:
+  """What an agent family gives the engine. Hashed by identity: build it once per study
+  (a cached factory), and the engine compiles it once.
+
+  Attributes:
+    name: the family, for messages ("actor-critic", "sac").
+    init: `inputs -> carry`, jittable; every leaf of both has the agents on axis 0.
+    run_chunk: `(carry, inputs) -> carry`, jittable: one chunk of steps for every agent.
+    evaluate: `(carry, inputs) -> scores`, jittable: run once the budget is done.
+    counts: `carry -> Counts` on the host (device arrays in, Python numbers out).
+    max_chunks: the most chunks the study can take (a bound on the loop; a study that is
+      not `finished` after them is left unfinished).
+    unit: what `Counts.items` counts, for the progress line.
+    to_checkpoint: `carry -> carry-shaped tree` of what the checkpoint stores (default: all
+      of it); a family may trim leaves (a replay buffer's unfilled rows).
+    from_checkpoint: `(stored, template) -> carry`, the inverse: `template` is the carry's
+      shapes (`jax.ShapeDtypeStruct` leaves).
+  """
+
+  name: str
+  init: Callable[[Any], Any]
+  run_chunk: Callable[[Any, Any], Any]
+  evaluate: Callable[[Any, Any], Any]
+  counts: Callable[[Any], Counts]
+  max_chunks: int
+  unit: str = "episodes"
+  to_checkpoint: Callable[[Any], Any] = _identity
+  from_checkpoint: Callable[[Any, Any], Any] = _identity
+
+
+def agent_sharding(n_agents: int, devices: Sequence[jax.Device] | None = None) -> NamedSharding:
+  """Shards a leading agent axis over the devices: one program, each device its agents.
+
+  Every array of a study (the inputs, the carry, the scores) has the agents on its leading
+  axis, so one `NamedSharding` serves as the `in_shardings` and `out_shardings` of `init`,
+  `run_chunk` and `evaluate`. The agents are independent: the only cross-device values are
+  what a family's step itself reduces over agents (the actor-critic's "did any episode
+  end", `EpisodicEnv.step_many`). The numbers are one device's to float rounding per step
+  (the partitioned kernels round a few operations differently, which over a long run grows
+  into another sample of the same study: compare runs made on the same number of devices).
+  The agents are split over the largest number of the devices that divides their count. On
+  a CPU, more than one device needs `XLA_FLAGS=--xla_force_host_platform_device_count=N`
+  before JAX starts (the CLI sets it to the number of cores).
+
+  Args:
+    n_agents: the length of the agent axis.
+    devices: the devices to use; default `jax.devices()`.
+  """
+  devices = list(jax.devices() if devices is None else devices)
+  if n_agents < 1 or not devices:
+    raise ValueError(f"need at least one agent and one device, got {n_agents} and {devices}")
+  count = max(d for d in range(1, len(devices) + 1) if n_agents % d == 0)
+  mesh = Mesh(np.array(devices[:count]), ("agents",))
+  return NamedSharding(mesh, PartitionSpec("agents"))
+
+
+# --- provenance -------------------------------------------------------------------------
+
+
+def package_versions(names: Sequence[str] = ()) -> dict:
+  """The versions that ran: tsoft_jax's from the imported code, the rest from metadata.
+
+  (Installed metadata can be stale for an editable install: one of the 2026-12-14 studies
+  recorded tsoft_jax 0.1.0 while the code was 0.2.0.) `names` adds packages to the
+  default list (jax, jaxlib, optax, chex, flax, brax, mujoco, mujoco-mjx, numpy).
+  """
+  default = ("jax", "jaxlib", "optax", "chex", "flax", "brax", "mujoco", "mujoco-mjx", "numpy")
+  names = tuple(dict.fromkeys((*default, *names)))
+  return {"tsoft_jax": tsoft_jax.__version__, **installed_versions(names)}
+
+
+def source_revision() -> dict:
+  """The git commit of the code that runs, and whether its tree had uncommitted changes.
+
+  Both None outside a git checkout (or without git). `dirty` counts tracked and untracked
+  files alike, except the ignored ones (runs/, checkpoints).
+  """
+  root = Path(__file__).resolve().parent.parent
+  try:
+    commit = subprocess.run(
+      ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True
+    ).stdout.strip()
+    status = subprocess.run(
+      ["git", "status", "--porcelain"], cwd=root, capture_output=True, text=True, check=True
+    ).stdout
+  except (OSError, subprocess.CalledProcessError):
+    return {"git_commit": None, "git_dirty": None}
+  return {"git_commit": commit, "git_dirty": bool(status.strip())}
+
+
+def machine_description() -> dict:
+  """The machine that runs: its CPU (model name, family / model / stepping, vector
+  instruction sets), core count and operating system.
+
+  Results are deterministic for a machine, a program and a device count, and XLA:CPU rounds
+  differently on another CPU — two VMs that both call themselves "AMD EPYC" gave Ant other
+  trajectories from the first episode (docs/reproduction.md, "Provenance") — so a study
+  records where it ran, with the details that tell such CPUs apart.
+  """
+  import platform
+
+  first = {}  # the first processor's block of /proc/cpuinfo: a VM's cores are alike
+  with contextlib.suppress(OSError):
+    for line in Path("/proc/cpuinfo").read_text().splitlines():
+      if not line.strip():
+        break
+      key, _, value = line.partition(":")
+      first[key.strip()] = value.strip()
+  found = {"cpu": first.get("model name") or platform.processor() or platform.machine()}
+  for key, name in (("cpu family", "family"), ("model", "model"), ("stepping", "stepping")):
+    if key in first:
+      found[name] = first[key]
+  if "flags" in first:
+    found["simd"] = sorted(f for f in first["flags"].split() if f.startswith(("avx", "fma", "amx")))
+  return {**found, "cores": os.cpu_count(), "system": platform.platform()}
+
+
+# --- the output folder -----------------------------------------------------------------
+
+
+def prepare_out_dir(
+  out_dir: Path,
+  study: dict,
+  *,
+  agents: list[dict],
+  rerun: str,
+  normalise: Callable[[dict], dict] = _identity,
+  versions: Sequence[str] = (),
+  results_file: str = "scores.csv",
+) -> bool:
+  """Checks `out_dir` against the study and writes its config.json. Returns: resume?
+
+  Args:
+    out_dir: the output folder (created).
+    study: the study as its family describes it (config.json's "study").
+    agents: one dict per agent, in the carry's order (config.json's "agents").
+    rerun: the command that runs the study again.
+    normalise: brings an existing folder's "study" to today's form (fields added since
+      take their defaults); raising KeyError / TypeError / ValueError leaves it as it is.
+    versions: packages to record beside the default ones (`package_versions`).
+    results_file: a file the finished study writes: a folder holding it (or a checkpoint)
+      of another study is refused.
+
+  Raises StudyMismatchError, touching nothing, if the folder holds another study.
+  """
+  out_dir.mkdir(parents=True, exist_ok=True)
+  config_path = out_dir / CONFIG_FILE
+  has_checkpoint = (out_dir / CHECKPOINT_FILE).exists()
+  earlier_runs = []
+  if config_path.exists():
+    written = json.loads(config_path.read_text())
+    existing = written.get("study")
+    with contextlib.suppress(KeyError, TypeError, ValueError):
+      existing = normalise(existing)
+    if existing != study and (has_checkpoint or (out_dir / results_file).exists()):
+      raise StudyMismatchError(
+        f"{out_dir} holds a different study (its {CONFIG_FILE} differs from this one); "
+        "use another --out folder or delete that one"
+      )
+    if has_checkpoint:
+      # A resumed study keeps the provenance of the code that ran its earlier chunks.
+      earlier_runs = [*written.get("earlier_runs", []), *_provenance_of(written)]
+  elif has_checkpoint:
+    raise StudyMismatchError(
+      f"{out_dir} has a checkpoint but no {CONFIG_FILE}; refusing to reuse it"
+    )
+  provenance = {
+    "source": source_revision(),
+    "versions": package_versions(versions),
+    "machine": machine_description(),
+    # This stretch's start (UTC); a resumed study keeps its earlier stretches' below.
+    "started": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+  }
+  distinct = []
+  for entry in earlier_runs:
+    if entry != provenance and entry not in distinct:
+      distinct.append(entry)
+  payload = {
+    "study": study,
+    "agents": agents,
+    **provenance,
+    # Other code or versions that ran earlier chunks of this study (resumed), oldest first.
+    "earlier_runs": distinct,
+    "rerun": rerun,
+  }
+  atomic_write(config_path, json.dumps(payload, indent=2).encode())
+  return has_checkpoint
+
+
+def _provenance_of(written: dict) -> list[dict]:
+  """The source, versions, machine and start an existing config.json recorded (none if it
+  has none of them)."""
+  entry = {k: written[k] for k in ("source", "versions", "machine", "started") if k in written}
+  return [entry] if entry else []
+
+
+def record_timing(out_dir: Path, timing: dict) -> None:
+  """Adds this stretch's timing (compile, wall, agent-steps/s) to config.json."""
+  path = out_dir / CONFIG_FILE
+  written = json.loads(path.read_text())
+  written["timing"] = timing
+  atomic_write(path, json.dumps(written, indent=2).encode())
+
+
+def atomic_write(path: Path, data: bytes) -> None:
+  """Writes `data` to a temporary beside `path`, syncs it, then renames it over `path`."""
+  tmp = path.with_suffix(path.suffix + ".tmp")
+  with open(tmp, "wb") as f:
+    f.write(data)
+    f.flush()
+    os.fsync(f.fileno())
+  os.replace(tmp, path)
+
+
+# --- checkpoints ------------------------------------------------------------------------
+
+
+def save_checkpoint(out_dir: Path, carry: Any, chunks: int) -> None:
+  """Writes the carry's leaves (any pytree: Brax and MJX states included) atomically."""
+  leaves = jax.tree.leaves(jax.device_get(carry))
+  state = {
+    "leaves": {str(i): np.asarray(leaf) for i, leaf in enumerate(leaves)},
+    "paths": _leaf_paths(carry),
+    "chunks": chunks,
+  }
+  atomic_write(out_dir / CHECKPOINT_FILE, serialization.msgpack_serialize(state))
+
+
+def _leaf_paths(tree) -> str:
+  """The leaves' key paths: a structure fingerprint that is the same in every process
+  (a treedef's repr can hold object addresses)."""
+  flat, _ = jax.tree_util.tree_flatten_with_path(tree)
+  return ";".join(jax.tree_util.keystr(path) for path, _ in flat)
+
+
+def load_checkpoint(
+  out_dir: Path, template: Any, from_checkpoint: Callable[[Any, Any], Any] = _identity
+) -> tuple[Any, int]:
+  """Restores a carry shaped like `template`; a checkpoint of another shape is refused.
+
+  `from_checkpoint(stored, template)` undoes a family's `to_checkpoint` (trimmed leaves)."""
+  state = serialization.msgpack_restore((out_dir / CHECKPOINT_FILE).read_bytes())
+  leaves, treedef = jax.tree.flatten(template)
+  stored = [state["leaves"][str(i)] for i in range(len(state["leaves"]))]
+  if state.get("paths") != _leaf_paths(template) or len(stored) != len(leaves):
+    raise StudyMismatchError(f"the checkpoint in {out_dir} does not fit this study")
+  try:
+    restored = jax.tree.leaves(from_checkpoint(jax.tree.unflatten(treedef, stored), template))
+  except ValueError as error:
+    raise StudyMismatchError(f"the checkpoint in {out_dir} does not fit this study") from error
+  shapes_match = len(restored) == len(leaves) and all(
+    np.shape(a) == np.shape(b) and np.asarray(a).dtype == np.dtype(b.dtype)
+    for a, b in zip(restored, leaves, strict=False)
+  )
+  if not shapes_match:
+    raise StudyMismatchError(f"the checkpoint in {out_dir} does not fit this study")
+  carry = jax.tree.unflatten(treedef, [jnp.asarray(leaf) for leaf in restored])
+  return carry, int(state["chunks"])
+
+
+# --- progress ---------------------------------------------------------------------------
+
+
+def _format_seconds(seconds: float) -> str:
+  seconds = max(0, int(seconds))
+  return f"{seconds // 3600:d}:{seconds // 60 % 60:02d}:{seconds % 60:02d}"
+
+
+class Progress:
+  """A one-line progress bar: share of the budget done, items, agent-steps/s, times.
+
+  The time remaining extrapolates the slowest agent's progress, since the study ends with it
+  (the mean share runs ahead when the agents' episodes lengthen at different times: at the
+  paper's DoublePendulum budget the mean's estimate said 5 minutes with 45 to go).
+  """
+
+  def __init__(self, stream=sys.stderr, enabled: bool = True, unit: str = "episodes"):
+    self.stream = stream
+    self.enabled = enabled
+    self.unit = unit
+    self.start = time.perf_counter()
+    self.tty = hasattr(stream, "isatty") and stream.isatty()
+
+  def update(
+    self,
+    done: float,
+    episodes: int,
+    steps: int,
+    start_done: float,
+    start_steps: int,
+    slowest: float | None = None,
+    start_slowest: float | None = None,
+  ) -> None:
+    """`done`: the mean share of the agents' budgets done (0..1), now and at the start;
+    `slowest`: the smallest agent's share, now and at the start (default: `done`'s);
+    `episodes`: the count of `unit` the line shows."""
+    if not self.enabled:
+      return
+    elapsed = time.perf_counter() - self.start
+    rate = (steps - start_steps) / elapsed if elapsed > 0 else 0.0
+    slowest = done if slowest is None else slowest
+    start_slowest = start_done if start_slowest is None else start_slowest
+    done_now = slowest - start_slowest
+    remaining = elapsed / done_now * (1.0 - slowest) if done_now > 0 else float("nan")
+    width = 30
+    filled = int(width * min(1.0, done))
+    bar = "#" * filled + "-" * (width - filled)
+    eta = _format_seconds(remaining) if np.isfinite(remaining) else "?"
+    line = (
+      f"[{bar}] {100 * done:.0f}% | {episodes} {self.unit} | {rate:,.0f} agent-steps/s |"
+      f" elapsed {_format_seconds(elapsed)} | remaining {eta}"
+    )
+    self.stream.write(("\r" + line) if self.tty else (line + "\n"))
+    self.stream.flush()
+
+  def close(self) -> None:
+    if self.enabled and self.tty:
+      self.stream.write("\n")
+
+
+# --- the loop ---------------------------------------------------------------------------
+
+
+class Compiled(NamedTuple):
+  sharding: NamedSharding
+  init: Any
+  run_chunk: Any
+  evaluate: Any
+
+
+def compile_family(family: Family, inputs: Any) -> Compiled:
+  """`family`'s functions compiled for inputs shaped like `inputs` (host arrays with the
+  agents on axis 0), the agents sharded over the devices. Cached (`compiled_program`): a
+  family compiles once per input shape, whatever the inputs' values (the seeds of a study
+  part are traced, so every part shares one program)."""
+  leaves, treedef = jax.tree.flatten(inputs)
+  shapes = tuple((np.shape(x), np.asarray(x).dtype.str) for x in leaves)
+  return compiled_program(family, treedef, shapes)
+
+
+@functools.lru_cache(maxsize=8)
+def compiled_program(family: Family, treedef: Any, shapes: tuple) -> Compiled:
+  """The compile behind `compile_family`, cached by the family and the inputs' structure."""
+  sharding = agent_sharding(shapes[0][0][0])
+  placed = treedef.unflatten(
+    [jax.ShapeDtypeStruct(shape, np.dtype(dtype), sharding=sharding) for shape, dtype in shapes]
+  )
+  jit = functools.partial(jax.jit, in_shardings=sharding, out_shardings=sharding)
+  init = jit(family.init).lower(placed).compile()
+  carry = jax.eval_shape(family.init, placed)
+  run_chunk = jit(family.run_chunk, donate_argnums=0).lower(carry, placed).compile()
+  evaluate = jit(family.evaluate).lower(carry, placed).compile()
+  return Compiled(sharding, init, run_chunk, evaluate)
+
+
+def run(
+  family: Family,
+  inputs: Any,
+  out_dir: Path,
+  write_results: Callable[[Path, Any, Any], None],
+  *,
+  progress: bool = True,
+  max_chunks: int | None = None,
+) -> dict[str, Any]:
+  """Runs (or resumes, from a checkpoint in `out_dir`) a prepared study to its end.
+
+  The caller has written config.json (`prepare_out_dir`) and says whether to resume by the
+  checkpoint's presence. Args: `inputs` are the agents' inputs (host arrays, agents on axis
+  0); `write_results(out_dir, carry, scores)` writes the finished study's files (on the
+  host: it is this study's, while the family may serve several, e.g. the seed parts of one
+  study); `progress` prints a line to stderr after each chunk; `max_chunks` stops after this
+  many chunks in this call (tests of resume), leaving the study resumable, unwritten.
+
+  Returns a dict with "finished", "out_dir", and when finished "scores" (the evaluation)
+  and "timing" (compile, wall and agent-steps/s of this call).
+  """
+  out_dir = Path(out_dir)
+  start = time.perf_counter()
+  program = compile_family(family, inputs)
+  compile_s = time.perf_counter() - start
+  if progress:
+    devices = len(program.sharding.mesh.devices.flat)
+    n_agents = len(jax.tree.leaves(inputs)[0])
+    print(
+      f"compiled the study in {compile_s:.1f} s"
+      f" ({n_agents} agents on {devices} device{'s' if devices > 1 else ''})",
+      file=sys.stderr,
+    )
+  placed = jax.device_put(inputs, program.sharding)
+  carry = program.init(placed)
+  chunks = 0
+  if (out_dir / CHECKPOINT_FILE).exists():
+    template = jax.eval_shape(family.init, placed)
+    carry, chunks = load_checkpoint(out_dir, template, family.from_checkpoint)
+    carry = jax.device_put(carry, program.sharding)
+  counts = family.counts(carry)
+  bar = Progress(enabled=progress, unit=family.unit)
+  first, calls = counts, 0
+  looped = time.perf_counter()
+  try:
+    while not counts.finished and chunks < family.max_chunks:
+      if max_chunks is not None and calls >= max_chunks:
+        break
+      carry = program.run_chunk(carry, placed)
+      chunks += 1
+      calls += 1
+      save_checkpoint(out_dir, family.to_checkpoint(carry), chunks)
+      counts = family.counts(carry)
+      bar.update(
+        counts.share, counts.items, counts.steps, first.share, first.steps,
+        counts.slowest, first.slowest,
+      )  # fmt: skip
+  except KeyboardInterrupt:
+    bar.close()
+    print(
+      f"\ninterrupted: the checkpoint after chunk {chunks} is in {out_dir}; run the same"
+      " command again to resume",
+      file=sys.stderr,
+    )
+    raise
+  bar.close()
+  if not counts.finished:
+    return {"finished": False, "out_dir": str(out_dir)}
+  scores = jax.device_get(program.evaluate(carry, placed))
+  loop_s = time.perf_counter() - looped
+  timing = {
+    "compile_s": round(compile_s, 1),
+    "wall_s": round(time.perf_counter() - start, 1),
+    "agent_steps_per_s": round((counts.steps - first.steps) / loop_s) if loop_s > 0 else None,
+  }
+  write_results(out_dir, carry, scores)
+  return {"finished": True, "out_dir": str(out_dir), "scores": scores, "timing": timing}
