@@ -2,7 +2,9 @@
 
 One compiled program per (agent, task) runs every condition: nu in {inf (soft: rejax's own
 agent), 1 (t-soft)} x reward corruption probability in {0, p} x seeds, all traced per agent
-(`tsoft_jax.rejax`). tau = 0.005 (polyak 0.995); rejax's defaults otherwise.
+(`tsoft_jax.rejax`). tau = 0.005 (polyak 0.995); rejax's defaults otherwise. It runs on the
+study engine (`experiments.engine`): one chunk per evaluation, a progress line and an atomic
+checkpoint after each, a resume with the same command, the agents sharded over the devices.
 
 The outlier model (`CorruptedRewards`): with probability p (default 1%) the reward an agent
 learns from is multiplied by `scale` (default 100); the agent is evaluated on the clean task.
@@ -15,12 +17,12 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
+import dataclasses
+import functools
 import math
 import sys
-import time
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 if __name__ == "__main__":  # the old entry point: one line naming the command
   sys.exit("python -m experiments.offpolicy is now: python -m experiments offpolicy ...")
@@ -28,15 +30,18 @@ if __name__ == "__main__":  # the old entry point: one line naming the command
 import chex
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 import tsoft_jax
+from experiments import engine
 from experiments.config import REPLAY_TASKS, task_spec
 
-# task -> (rejax environment name, its keyword arguments, evaluation episodes)
 AGENTS = ("sac", "td3")
 EVALS_FILE = "evals.csv"
 EVAL_FIELDS = ("return", "rate_mean", "rate_min", "rate_max", "divergence", "q_target")
+LEARNING_STARTS = 2048  # rejax's `fill_buffer` default: no update before this step
+NU_TSOFT = 1.0  # t-soft's nu (the paper's); soft is nu = inf
 
 
 @struct.dataclass
@@ -84,6 +89,7 @@ def make_study(
   tau: float = 0.005,
   rule: str = "paper",
   scale: float = 100.0,
+  learning_starts: int = LEARNING_STARTS,
 ):
   """The agent configured for the task, and `train(nu, prob, key) -> evaluations`.
 
@@ -91,7 +97,9 @@ def make_study(
   over the task's evaluation episodes, the critic target's mean / min / max tau_i, the
   divergence of the critic from its target (the unweighted mean over the critic's leaves of
   each leaf's mean |theta - phi|, not the mean over all parameters), and the target critic's
-  mean Q on a replay sample (what the corrupted rewards inflate).
+  mean Q on a replay sample (what the corrupted rewards inflate). `train` is rejax's whole
+  run in one call (`Algorithm.train`); the study engine runs the same steps in chunks
+  (`replay_family`).
   """
   from rejax.compat import create
   from rejax.evaluate import evaluate
@@ -111,6 +119,7 @@ def make_study(
     polyak=1.0 - tau,
     total_timesteps=steps,
     eval_freq=eval_every,
+    fill_buffer=learning_starts,
     target_eps=rule_kw["eps"],
     target_warm_start=rule_kw["warm_start"],
   )
@@ -153,6 +162,186 @@ def make_study(
   return algo, train
 
 
+class ReplayStudy(NamedTuple):
+  """One replay-agent study: soft and t-soft x clean and corrupted x seeds of one
+  (agent, task). Hashable: the engine compiles one program per study without its seeds."""
+
+  agent: str
+  task: str
+  steps: int
+  eval_every: int
+  seeds: int = 10
+  first_seed: int = 0
+  prob: float = 0.01
+  scale: float = 100.0
+  tau: float = 0.005
+  rule: str = "paper"
+  learning_starts: int = LEARNING_STARTS
+
+  @property
+  def grid(self) -> list[tuple[float, float, int]]:
+    """(nu, corruption probability, seed) per agent, in the carry's order."""
+    conditions = [(nu, p) for nu in (math.inf, NU_TSOFT) for p in (0.0, self.prob)]
+    seeds = range(self.first_seed, self.first_seed + self.seeds)
+    return [(nu, p, s) for nu, p in conditions for s in seeds]
+
+  def agent_inputs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The traced per-agent inputs: nu, the corruption probability, the PRNG key."""
+    grid = self.grid
+    nus = np.array([g[0] for g in grid], np.float32)
+    probs = np.array([g[1] for g in grid], np.float32)
+    keys = np.asarray(jax.vmap(jax.random.PRNGKey)(jnp.array([g[2] for g in grid])))
+    return nus, probs, keys
+
+  def describe(self) -> dict:
+    """config.json's "study": what runs (the report reads tau, nu and the budget here)."""
+    return dict(
+      agent=self.agent,
+      task=self.task,
+      steps=self.steps,
+      eval_every=self.eval_every,
+      seeds=self.seeds,
+      first_seed=self.first_seed,
+      tau=self.tau,
+      nu_tsoft=NU_TSOFT,
+      rule=self.rule,
+      corruption=dict(
+        prob=self.prob,
+        scale=self.scale,
+        model="with probability prob the learning reward r is replaced by scale * r",
+      ),
+      rejax_defaults_otherwise=True,
+      learning_starts=self.learning_starts,
+      agents=len(self.grid),
+    )
+
+
+@struct.dataclass
+class ReplayCarry:
+  """One agent's carry on the engine: rejax's train state (as a dict of its fields: rejax
+  builds its state class anew at every trace), the evaluations so far and their count."""
+
+  train_state: dict
+  evals: jax.Array  # (evaluations, len(EVAL_FIELDS)): one before learning, one per chunk
+  evaluated: jax.Array  # evaluations written
+
+
+def _with_buffer(carry: ReplayCarry, buffer) -> ReplayCarry:
+  return carry.replace(train_state={**carry.train_state, "replay_buffer": buffer})
+
+
+def _iterations_per_eval(algo) -> int:
+  """rejax's `train_iteration`s between two evaluations (as `Algorithm.train` counts them:
+  TD3's iteration is `policy_delay` environment steps)."""
+  from rejax.algos.td3 import TD3
+
+  steps_per_iteration = algo.num_envs * (algo.policy_delay if isinstance(algo, TD3) else 1)
+  return int(np.ceil(algo.eval_freq / steps_per_iteration))
+
+
+@functools.lru_cache(maxsize=4)
+def replay_family(study: ReplayStudy) -> engine.Family:
+  """The study's `engine.Family`: one chunk is rejax's `eval_iteration` (the steps between
+  two evaluations, then the evaluation), so a chunked run is rejax's one-call `train`.
+
+  Build it from a study with `seeds=1, first_seed=0`: the keys are traced inputs, so every
+  seed count and part shares the family (the program is compiled per agent count).
+  """
+  algo, _ = make_study(
+    study.agent, study.task, study.steps, study.eval_every, tau=study.tau, rule=study.rule,
+    scale=study.scale, learning_starts=study.learning_starts,
+  )  # fmt: skip
+  chunks = int(np.ceil(algo.total_timesteps / algo.eval_freq))
+  iterations = _iterations_per_eval(algo)
+  state_class = type(jax.eval_shape(algo.init_state, jax.random.PRNGKey(0)))
+
+  def variant(nu, prob):
+    return algo.replace(nu=nu, env_params=algo.env_params.replace(prob=prob))
+
+  def as_dict(ts) -> dict:
+    return {f.name: getattr(ts, f.name) for f in dataclasses.fields(ts)}
+
+  def row(evaluation: dict) -> jax.Array:
+    return jnp.stack([jnp.asarray(evaluation[name], jnp.float32) for name in EVAL_FIELDS])
+
+  def init_one(nu, prob, key) -> ReplayCarry:
+    algo_i = variant(nu, prob)
+    ts = algo_i.init_state(key)
+    evals = jnp.zeros((chunks + 1, len(EVAL_FIELDS)), jnp.float32)
+    first = row(algo_i.eval_callback(algo_i, ts, ts.rng))
+    return ReplayCarry(as_dict(ts), evals.at[0].set(first), jnp.ones((), jnp.int32))
+
+  def chunk_one(carry: ReplayCarry, nu, prob) -> ReplayCarry:
+    algo_i = variant(nu, prob)
+    ts = state_class(**carry.train_state)
+    ts = jax.lax.fori_loop(0, iterations, lambda _, ts: algo_i.train_iteration(ts), ts)
+    evaluation = row(algo_i.eval_callback(algo_i, ts, ts.rng))
+    return ReplayCarry(
+      as_dict(ts), carry.evals.at[carry.evaluated].set(evaluation), carry.evaluated + 1
+    )
+
+  def counts(carry: ReplayCarry) -> engine.Counts:
+    done = (np.asarray(carry.evaluated) - 1) / chunks
+    steps = np.asarray(carry.train_state["global_step"])
+    return engine.Counts(
+      float(done.mean()), float(done.min()), int(np.asarray(carry.evaluated).min()),
+      int(steps.sum()), bool((done >= 1).all()),
+    )  # fmt: skip
+
+  def to_checkpoint(carry: ReplayCarry) -> ReplayCarry:
+    # The replay buffers are most of the carry, and rejax fills them from row 0 (its
+    # `jnp.empty` rows are zeros): keep the filled rows only.
+    buffer = carry.train_state["replay_buffer"]
+    filled = int(np.max(np.where(np.asarray(buffer.full), buffer.size, np.asarray(buffer.index))))
+    data = jax.tree.map(lambda x: x[:, :filled], buffer.data)
+    return carry.replace(
+      train_state={**carry.train_state, "replay_buffer": buffer.replace(data=data)}
+    )
+
+  def from_checkpoint(stored: ReplayCarry, template: ReplayCarry) -> ReplayCarry:
+    buffer = stored.train_state["replay_buffer"]
+
+    def pad(x, like):
+      rows = like.shape[1] - np.shape(x)[1]
+      if rows < 0:
+        raise ValueError("more buffer rows than the buffer holds")
+      return np.concatenate([x, np.zeros((x.shape[0], rows, *x.shape[2:]), x.dtype)], axis=1)
+
+    like = template.train_state["replay_buffer"].data
+    data = jax.tree.map(pad, buffer.data, like)
+    return stored.replace(
+      train_state={**stored.train_state, "replay_buffer": buffer.replace(data=data)}
+    )
+
+  return engine.Family(
+    name=study.agent,
+    init=lambda inputs: jax.vmap(init_one)(*inputs),
+    run_chunk=lambda carry, inputs: jax.vmap(chunk_one)(carry, *inputs[:2]),
+    evaluate=lambda carry, inputs: carry.evals,
+    counts=counts,
+    max_chunks=chunks,
+    unit="evaluations",
+    to_checkpoint=to_checkpoint,
+    from_checkpoint=from_checkpoint,
+  )
+
+
+def write_evals(path: Path, study: ReplayStudy, evals: np.ndarray) -> Path:
+  """evals.csv: one row per agent and evaluation (the values with 6 significant digits)."""
+  with open(path, "w", newline="") as f:
+    writer = csv.writer(f)
+    writer.writerow(["agent", "task", "method", "corruption", "seed", "eval", "step", *EVAL_FIELDS])
+    for i, (nu, p, seed) in enumerate(study.grid):
+      method = "soft" if math.isinf(nu) else "t-soft"
+      for k in range(evals.shape[1]):
+        row = [float(v) for v in evals[i, k]]
+        writer.writerow(
+          [study.agent, study.task, method, p, seed, k, k * study.eval_every,
+           *(f"{v:.6g}" for v in row)]
+        )  # fmt: skip
+  return path
+
+
 def run(
   agent: str,
   task: str,
@@ -165,71 +354,51 @@ def run(
   scale: float,
   tau: float = 0.005,
   rule: str = "paper",
-) -> Path:
-  """Runs soft and t-soft x clean and corrupted x seeds in one program; writes evals.csv
-  and a config.json with what ran (tau, rule, learning_starts, commit, machine)."""
-  from experiments.engine import machine_description, source_revision
-
+  learning_starts: int = LEARNING_STARTS,
+  first_seed: int = 0,
+  progress: bool = False,
+  max_chunks: int | None = None,
+) -> Path | None:
+  """Runs (or resumes) soft and t-soft x clean and corrupted x seeds on the study engine:
+  one chunk per evaluation, a checkpoint after each, the agents sharded over the devices.
+  Writes evals.csv and config.json (what ran: tau, rule, learning_starts, budget, commit,
+  versions, machine, and this stretch's timing). Returns evals.csv's path, or None when
+  `max_chunks` stopped it early (resumable)."""
   out_dir = Path(out_dir)
-  out_dir.mkdir(parents=True, exist_ok=True)
-  algo, train = make_study(agent, task, steps, eval_every, tau=tau, rule=rule, scale=scale)
-  conditions = [(nu, p) for nu in (math.inf, 1.0) for p in (0.0, prob)]
-  grid = [(nu, p, s) for nu, p in conditions for s in range(seeds)]
-  nus = jnp.array([g[0] for g in grid], jnp.float32)
-  probs = jnp.array([g[1] for g in grid], jnp.float32)
-  keys = jax.vmap(jax.random.PRNGKey)(jnp.array([g[2] for g in grid]))
-
-  program = jax.jit(jax.vmap(train))
-  started = time.perf_counter()
-  compiled = program.lower(nus, probs, keys).compile()
-  compile_s = time.perf_counter() - started
-  evals = jax.device_get(compiled(nus, probs, keys))
-  wall_s = time.perf_counter() - started
-  n_evals = len(evals["return"][0])
-  with open(out_dir / EVALS_FILE, "w", newline="") as f:
-    writer = csv.writer(f)
-    writer.writerow(["agent", "task", "method", "corruption", "seed", "eval", "step", *EVAL_FIELDS])
-    for i, (nu, p, seed) in enumerate(grid):
-      method = "soft" if math.isinf(nu) else "t-soft"
-      for k in range(n_evals):
-        row = [float(evals[name][i][k]) for name in EVAL_FIELDS]
-        writer.writerow(
-          [agent, task, method, p, seed, k, k * eval_every, *(f"{v:.6g}" for v in row)]
-        )
-  config = dict(
-    agent=agent,
-    task=task,
-    steps=steps,
-    eval_every=eval_every,
-    seeds=seeds,
-    tau=tau,
-    nu_tsoft=1.0,
-    rule=rule,
-    corruption=dict(
-      prob=prob,
-      scale=scale,
-      model="with probability prob the learning reward r is replaced by scale * r",
-    ),
-    rejax_defaults_otherwise=True,
-    learning_starts=int(algo.fill_buffer),
-    agents=len(grid),
-    compile_s=round(compile_s, 1),
-    wall_s=round(wall_s, 1),
-    agent_steps_per_s=round(len(grid) * steps / (wall_s - compile_s)),
-    versions=_versions(),
-    source=source_revision(),
-    machine=machine_description(),
-    date=time.strftime("%Y-%m-%d"),
+  study = ReplayStudy(
+    agent, task, steps, eval_every, seeds, first_seed, prob, scale, tau, rule, learning_starts
   )
-  (out_dir / "config.json").write_text(json.dumps(config, indent=2) + "\n")
+  make_study(agent, task, steps, eval_every, tau=tau, rule=rule)  # ValueError: bad input
+  engine.prepare_out_dir(
+    out_dir,
+    study.describe(),
+    agents=[{"nu": nu, "corruption": p, "seed": s} for nu, p, s in study.grid],
+    rerun=" ".join(_rerun_argv(study, out_dir)),
+    versions=("rejax", "gymnax"),
+    results_file=EVALS_FILE,
+  )
+  family = replay_family(study._replace(seeds=1, first_seed=0))
+
+  def write(out_dir: Path, carry, evals) -> None:
+    write_evals(out_dir / EVALS_FILE, study, np.asarray(evals))
+
+  outcome = engine.run(
+    family, study.agent_inputs(), out_dir, write, progress=progress, max_chunks=max_chunks
+  )
+  if not outcome["finished"]:
+    return None
+  engine.record_timing(out_dir, outcome["timing"])
   return out_dir / EVALS_FILE
 
 
-def _versions() -> dict[str, str | None]:
-  from experiments.compat import installed_versions
-
-  names = ("jax", "jaxlib", "flax", "optax", "rejax", "gymnax", "brax", "mujoco")
-  return {**installed_versions(names), "tsoft_jax": tsoft_jax.__version__}
+def _rerun_argv(study: ReplayStudy, out_dir: Path) -> list[str]:
+  return [
+    "python", "-m", "experiments", "offpolicy", "run", "--agent", study.agent,
+    "--task", study.task, "--steps", str(study.steps), "--eval-every", str(study.eval_every),
+    "--seeds", str(study.seeds), "--first-seed", str(study.first_seed),
+    "--prob", f"{study.prob:g}", "--scale", f"{study.scale:g}", "--tau", f"{study.tau:g}",
+    "--rule", study.rule, "--learning-starts", str(study.learning_starts), "--out", str(out_dir),
+  ]  # fmt: skip
 
 
 def _rate(text: str) -> float:
@@ -255,12 +424,18 @@ def main(argv: list[str] | None = None) -> int:
   r.add_argument("--steps", type=int, required=True, help="environment steps per agent")
   r.add_argument("--eval-every", type=int, default=None, help="default: steps / 10")
   r.add_argument("--seeds", type=int, default=10)
+  r.add_argument("--first-seed", type=int, default=0,
+                 help="the first seed: a study may run as seed parts (default 0)")  # fmt: skip
   r.add_argument("--prob", type=float, default=0.01, help="outlier probability (default 1%%)")
   r.add_argument("--scale", type=float, default=100.0, help="outlier factor (default 100)")
   r.add_argument("--tau", type=_rate, default=0.005, help="target rate, in (0, 1] (default 0.005)")
   r.add_argument("--rule", choices=tuple(tsoft_jax.RULES), default="paper",
                  help="t-soft's rule (default: the paper's)")  # fmt: skip
+  r.add_argument("--learning-starts", type=int, default=LEARNING_STARTS,
+                 help="environment steps before the first update (rejax's fill_buffer;"
+                 " default 2048)")  # fmt: skip
   r.add_argument("--out", type=Path, required=True)
+  r.add_argument("--quiet", action="store_true", help="no progress line")
   rep = sub.add_parser("report", help="offpolicy.md and figures over a folder of runs")
   rep.add_argument("dir", type=Path)
   args = parser.parse_args(argv)
@@ -272,17 +447,26 @@ def main(argv: list[str] | None = None) -> int:
   from experiments import noise
 
   noise.silence()  # the known third-party messages a user cannot act on (experiments/noise.py)
-  path = run(
-    args.agent,
-    args.task,
-    args.out,
-    steps=args.steps,
-    eval_every=args.eval_every or max(1, args.steps // 10),
-    seeds=args.seeds,
-    prob=args.prob,
-    scale=args.scale,
-    tau=args.tau,
-    rule=args.rule,
-  )
+  try:
+    path = run(
+      args.agent,
+      args.task,
+      args.out,
+      steps=args.steps,
+      eval_every=args.eval_every or max(1, args.steps // 10),
+      seeds=args.seeds,
+      prob=args.prob,
+      scale=args.scale,
+      tau=args.tau,
+      rule=args.rule,
+      learning_starts=args.learning_starts,
+      first_seed=args.first_seed,
+      progress=not args.quiet,
+    )
+  except ValueError as error:  # bad input, or a folder holding another study
+    print(f"error: {error}", file=sys.stderr)
+    return 2
+  except KeyboardInterrupt:  # the engine has said where the checkpoint is
+    return 130
   print(path)
   return 0
