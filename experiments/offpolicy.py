@@ -10,6 +10,7 @@ The outlier model (`CorruptedRewards`): with probability p (default 1%) the rewa
 learns from is multiplied by `scale` (default 100); the agent is evaluated on the clean task.
 
   python -m experiments offpolicy run --agent sac --task pendulum --steps 20000 --out DIR
+  python -m experiments offpolicy merge PART... --out DIR   # seed parts (--first-seed)
   python -m experiments offpolicy report DIR    # DIR/offpolicy.md and figures, all subfolders
 """
 
@@ -19,6 +20,8 @@ import argparse
 import csv
 import dataclasses
 import functools
+import itertools
+import json
 import math
 import sys
 from pathlib import Path
@@ -391,6 +394,52 @@ def run(
   return out_dir / EVALS_FILE
 
 
+def merge_parts(parts: list[Path], out_dir: Path) -> Path:
+  """Joins seed parts of one study (`--first-seed`) into the whole study's evals.csv, its
+  rows in the order one run of all the seeds writes them, and a config.json whose "parts"
+  keep each part's provenance. Raises ValueError for parts of different studies, parts
+  whose seeds overlap or leave a gap, and unfinished parts."""
+  configs, rows = [], []
+  for part in map(Path, parts):
+    if not (part / EVALS_FILE).exists():
+      raise ValueError(f"{part} has no {EVALS_FILE} (unfinished, or not a study folder)")
+    configs.append(json.loads((part / engine.CONFIG_FILE).read_text()))
+    with open(part / EVALS_FILE, newline="") as f:
+      rows.append(list(csv.reader(f)))
+  studies = [c["study"] for c in configs]
+  grid_free = [{k: v for k, v in st.items() if k not in ("seeds", "first_seed", "agents")}
+               for st in studies]  # fmt: skip
+  if any(g != grid_free[0] for g in grid_free):
+    raise ValueError("the parts are of different studies (their config.json differ)")
+  spans = sorted((st["first_seed"], st["first_seed"] + st["seeds"]) for st in studies)
+  if any(a[1] != b[0] for a, b in itertools.pairwise(spans)):
+    raise ValueError(f"the parts' seeds must follow one another without a gap: {spans}")
+  header = rows[0][0]
+  if any(r[0] != header for r in rows):
+    raise ValueError(f"the parts' {EVALS_FILE} have different columns")
+  body = [row for part_rows in rows for row in part_rows[1:]]
+  method, corruption, seed, evaluation = (header.index(k) for k in
+                                          ("method", "corruption", "seed", "eval"))  # fmt: skip
+  conditions = list(dict.fromkeys((r[method], r[corruption]) for r in rows[0][1:]))
+  body.sort(key=lambda r: (conditions.index((r[method], r[corruption])), int(r[seed]),
+                           int(r[evaluation])))  # fmt: skip
+  out_dir = Path(out_dir)
+  out_dir.mkdir(parents=True, exist_ok=True)
+  with open(out_dir / EVALS_FILE, "w", newline="") as f:
+    csv.writer(f).writerows([header, *body])
+  whole = {**studies[0], "first_seed": spans[0][0], "seeds": spans[-1][1] - spans[0][0]}
+  whole["agents"] = sum(st["agents"] for st in studies)
+  merged = {
+    "study": whole,
+    "parts": [
+      {"folder": str(part), **{k: c[k] for k in c if k not in ("study", "agents")}}
+      for part, c in zip(parts, configs, strict=True)
+    ],
+  }
+  (out_dir / engine.CONFIG_FILE).write_text(json.dumps(merged, indent=2) + "\n")
+  return out_dir / EVALS_FILE
+
+
 def _rerun_argv(study: ReplayStudy, out_dir: Path) -> list[str]:
   return [
     "python", "-m", "experiments", "offpolicy", "run", "--agent", study.agent,
@@ -436,6 +485,9 @@ def main(argv: list[str] | None = None) -> int:
                  " default 2048)")  # fmt: skip
   r.add_argument("--out", type=Path, required=True)
   r.add_argument("--quiet", action="store_true", help="no progress line")
+  m = sub.add_parser("merge", help="join seed parts (--first-seed) into the whole study")
+  m.add_argument("parts", type=Path, nargs="+")
+  m.add_argument("--out", type=Path, required=True)
   rep = sub.add_parser("report", help="offpolicy.md and figures over a folder of runs")
   rep.add_argument("dir", type=Path)
   args = parser.parse_args(argv)
@@ -443,6 +495,13 @@ def main(argv: list[str] | None = None) -> int:
     from experiments.results.offpolicy import write_report
 
     print(write_report(args.dir))
+    return 0
+  if args.command == "merge":
+    try:
+      print(merge_parts(args.parts, args.out))
+    except ValueError as error:
+      print(f"error: {error}", file=sys.stderr)
+      return 2
     return 0
   from experiments import noise
 

@@ -1,6 +1,7 @@
 """The off-policy study: the outlier model, one tiny run of the whole program, its report."""
 
 import json
+import shutil
 
 import jax
 import jax.numpy as jnp
@@ -56,33 +57,50 @@ def test_corruption_rate_is_the_probability():
   assert 0.008 < float(hits.mean()) < 0.012
 
 
-def test_a_tiny_study_runs_and_reports(tmp_path):
+# One tiny study shape for every test here (one compiled program): 2 seeds x 4 conditions,
+# 3 chunks of 256 steps, learning from step 256.
+TINY = dict(steps=768, eval_every=256, seeds=2, prob=0.01, scale=100.0, tau=0.01, rule="mdrl",
+            learning_starts=256)  # fmt: skip
+
+
+def _tiny(out, **kw):
+  return offpolicy.run("sac", "pendulum", out, **{**TINY, **kw})
+
+
+@pytest.fixture(scope="module")
+def whole(tmp_path_factory):
+  """The tiny study run once, uninterrupted: `<tmp>/runs/sac_pendulum/evals.csv`."""
+  return _tiny(tmp_path_factory.mktemp("runs") / "sac_pendulum")
+
+
+def test_a_tiny_study_runs_and_reports(whole, tmp_path):
   out = tmp_path / "sac_pendulum"
-  path = offpolicy.run(
-    "sac", "pendulum", out, steps=512, eval_every=256, seeds=2, prob=0.01, scale=100.0,
-    tau=0.01, rule="mdrl",
-  )  # fmt: skip
-  # config.json records what ran: tau, the rule, rejax's learning_starts, commit and machine.
+  shutil.copytree(whole.parent, out)
+  path = out / "evals.csv"
+  # config.json records what ran: tau, the rule, learning_starts, commit, machine, timing.
   written = json.loads((out / "config.json").read_text())
-  assert (written["tau"], written["rule"], written["learning_starts"]) == (0.01, "mdrl", 2048)
+  ran = written["study"]
+  assert (ran["tau"], ran["rule"], ran["learning_starts"], ran["agents"]) == (0.01, "mdrl", 256, 8)
   assert set(written["source"]) == {"git_commit", "git_dirty"} and written["machine"]["cpu"]
+  assert written["versions"]["rejax"] and written["rerun"].endswith(f"--out {whole.parent}")
+  assert written["timing"]["agent_steps_per_s"] > 0
   rows = report.read_csv(path)
-  # soft / t-soft x clean / corrupted x 2 seeds, 3 evaluations each (before, 256, 512).
-  assert len(rows) == 2 * 2 * 2 * 3
+  # soft / t-soft x clean / corrupted x 2 seeds, 4 evaluations each (before, 256, 512, 768).
+  assert len(rows) == 2 * 2 * 2 * 4
   assert {r["method"] for r in rows} == {"soft", "t-soft"}
   assert {float(r["corruption"]) for r in rows} == {0.0, 0.01}
   soft_rates = {float(r["rate_mean"]) for r in rows if r["method"] == "soft"}
   assert soft_rates == {0.01}  # nu = inf: tau itself (written with 6 digits)
   summary = report.write_report(tmp_path).read_text()
-  # Each row's final scores: per seed the mean clean return of the last evaluations (here
-  # the last 2 of 3), then the mean and 95% CI over seeds, as the report prints them.
+  # Each row's final scores: per seed the mean clean return of the last two evaluations (of
+  # 4), then the mean and 95% CI over seeds, as the report prints them.
   for corruption, label in ((0.0, "clean"), (0.01, "corrupted (0.01)")):
     cells = []
     for method in ("soft", "t-soft"):
       per_seed = [
         np.mean([float(r["return"]) for r in rows if r["method"] == method
                  and float(r["corruption"]) == corruption and r["seed"] == str(s)
-                 and int(r["eval"]) >= 1])
+                 and int(r["eval"]) >= 2])
         for s in range(2)
       ]  # fmt: skip
       mean, half = report.mean_ci(per_seed)
@@ -91,9 +109,12 @@ def test_a_tiny_study_runs_and_reports(tmp_path):
   assert (tmp_path / "offpolicy_sac_pendulum.png").exists()
   assert "| return drop | sac | pendulum |" in summary
   assert "| target Q shift | sac | pendulum |" in summary
-  # No update before rejax's fill_buffer (2,048 steps): no tau_i to report after it.
-  assert "| sac | pendulum | clean | — | — | — |" in summary
-  assert "| sac | pendulum | 512 | 256 | 8 |" in summary  # the run's budget, from config.json
+  # tau_i after learning starts (steps 512 and 768): t-soft's, clean, from the CSV.
+  after = [r for r in rows if r["method"] == "t-soft" and float(r["corruption"]) == 0.0
+           and int(r["step"]) > 256]  # fmt: skip
+  mean_rate = np.mean([float(r["rate_mean"]) for r in after])
+  assert f"| sac | pendulum | clean | {mean_rate:.5f} |" in summary
+  assert "| sac | pendulum | 768 | 256 | 8 |" in summary  # the run's budget, from config.json
   # The heading's tau and nu come from the runs' config.json, not from the report's text.
   assert summary.startswith("# Soft vs t-soft in rejax's SAC and TD3 (tau = 0.01, nu = 1),")
   configs = {
@@ -108,6 +129,85 @@ def test_a_tiny_study_runs_and_reports(tmp_path):
   summary = report.write_report(tmp_path).read_text()
   assert "\n\n- Correction (PROVENANCE.md): Ran on the Intel VM.\n" in summary
   assert "- Correction (sac_pendulum/PROVENANCE.md): No commit was recorded.\n" in summary
+
+
+def test_an_interrupted_study_resumes_to_the_same_csv(whole, tmp_path, monkeypatch, capsys):
+  from experiments import engine
+
+  real_save = engine.save_checkpoint
+  saved = []
+
+  def interrupting_save(out_dir, carry, chunks):
+    real_save(out_dir, carry, chunks)
+    saved.append(carry)
+    if len(saved) == 2:
+      raise KeyboardInterrupt
+
+  monkeypatch.setattr(engine, "save_checkpoint", interrupting_save)
+  argv = ["run", "--agent", "sac", "--task", "pendulum", "--out", str(tmp_path / "cut")]
+  for name, value in TINY.items():
+    argv += [f"--{name.replace('_', '-')}", str(value)]
+  assert offpolicy.main(argv) == 130
+  assert "run the same command again to resume" in capsys.readouterr().err
+  # The checkpoint keeps only the replay rows filled so far (512 of rejax's 131,072).
+  buffer = saved[-1].train_state["replay_buffer"]
+  assert buffer.data.obs.shape[:2] == (8, 512) and int(np.max(buffer.index)) == 512
+  monkeypatch.setattr(engine, "save_checkpoint", real_save)
+  assert offpolicy.main([*argv, "--quiet"]) == 0
+  assert (tmp_path / "cut" / "evals.csv").read_bytes() == whole.read_bytes()
+  # Another study in the folder is refused, untouched.
+  before = (tmp_path / "cut" / "evals.csv").read_bytes()
+  assert offpolicy.main([*argv[:-2], "--tau", "0.02", "--out", str(tmp_path / "cut")]) == 2
+  assert "different study" in capsys.readouterr().err
+  assert (tmp_path / "cut" / "evals.csv").read_bytes() == before
+
+
+def test_the_engine_runs_rejax_own_steps_in_chunks(whole, tmp_path):
+  """Chunked on the engine, the study is rejax's one-call `train`: every evaluation before
+  the first update is the same to 6 digits (the replay buffer's contents included, through
+  the target Q of a sample); a part of the same width (`--first-seed`) repeats the whole
+  study's agents; after learning starts the numbers are the same study's, not the same
+  bits (another XLA program, or another batch width, rounds otherwise, and Pendulum's
+  returns amplify it: docs/offpolicy.md, "The study engine")."""
+  whole_dir = whole.parent
+  whole = report.read_csv(whole)
+  shifted = report.read_csv(_tiny(tmp_path / "seeds1-2", first_seed=1))
+  assert [r for r in shifted if r["seed"] == "1"] == [r for r in whole if r["seed"] == "1"]
+  # Seeds 0-1 and 2-3 as two parts merge into one evals.csv in the whole study's row order
+  # (condition, then seed, then evaluation), and config.json keeps both parts' provenance.
+  later = report.read_csv(_tiny(tmp_path / "seeds2-3", first_seed=2))
+  merged = tmp_path / "merged"
+  assert offpolicy.main(["merge", str(tmp_path / "seeds2-3"), str(whole_dir),
+                         "--out", str(merged)]) == 0  # fmt: skip
+  key = lambda r: (r["method"], r["corruption"])
+  expected = [r for c in dict.fromkeys(map(key, whole)) for part in (whole, later)
+              for r in part if key(r) == c]  # fmt: skip
+  assert report.read_csv(merged / "evals.csv") == expected
+  written = json.loads((merged / "config.json").read_text())
+  assert (written["study"]["seeds"], written["study"]["agents"], len(written["parts"])) == (
+    4,
+    16,
+    2,
+  )
+  overlapping = [str(whole_dir), str(tmp_path / "seeds1-2")]
+  assert offpolicy.main(["merge", *overlapping, "--out", str(tmp_path / "x")]) == 2
+  algo, train = offpolicy.make_study("sac", "pendulum", 768, 256, tau=0.01, rule="mdrl",
+                                     learning_starts=256)  # fmt: skip
+  study = offpolicy.ReplayStudy("sac", "pendulum", **TINY)
+  evals = jax.jit(jax.vmap(train))(*study.agent_inputs())
+  one_call = np.stack([np.asarray(evals[f]) for f in offpolicy.EVAL_FIELDS], axis=-1)
+  chunked = np.array([[float(r[f]) for f in offpolicy.EVAL_FIELDS] for r in whole])
+  chunked = chunked.reshape(one_call.shape)
+  # Before the first update: the returns and tau_i as rejax's own run writes them (6 digits);
+  # the soft target's Polyak step phi * polyak + theta * (1 - polyak), with phi = theta,
+  # rounds to theta in one program and an ulp off in the other, which moves the divergence
+  # from 0 to ~1e-9 and the target Q in its 6th digit.
+  before = np.s_[:, :2]
+  np.testing.assert_allclose(chunked[before][..., :4], one_call[before][..., :4], rtol=5e-6)
+  np.testing.assert_allclose(chunked[before][..., 4], one_call[before][..., 4], atol=1e-7)
+  np.testing.assert_allclose(chunked[before][..., 5], one_call[before][..., 5], rtol=2e-5)
+  assert np.all(np.isfinite(chunked))
+  assert algo.fill_buffer == 256 and offpolicy._iterations_per_eval(algo) == 256
 
 
 def _synthetic_rows(shift_tsoft, seeds=8):

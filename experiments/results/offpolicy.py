@@ -36,13 +36,27 @@ def load_runs(root: Path) -> dict[tuple[str, str], list[dict]]:
 
 
 def load_configs(root: Path) -> dict[tuple[str, str], dict]:
-  """(agent, task) -> its run's config.json (budgets, throughput), where there is one."""
+  """(agent, task) -> its run's config.json (budgets, throughput), where there is one.
+
+  A run of the study engine keeps the study under "study" and its last stretch's timing
+  under "timing"; the one-call runner before it (2026-12-16) wrote both flat. Either reads
+  as one flat dict."""
   configs = {}
   for path in sorted(Path(root).rglob("config.json")):
-    config = json.loads(path.read_text())
+    config = _flat(json.loads(path.read_text()))
     if "agent" in config and "task" in config:
       configs[(config["agent"], config["task"])] = config
   return configs
+
+
+def _flat(config: dict) -> dict:
+  if not isinstance(config.get("study"), dict):
+    return config
+  return {
+    **config["study"],
+    **config.get("timing", {}),
+    "date": str(config.get("started", ""))[:10],
+  }
 
 
 def learning_steps(rows: list[dict], learning_starts: int = LEARNING_STARTS) -> list[int]:
@@ -246,9 +260,11 @@ def write_report(root: Path) -> Path:
       "|---|---|---:|---:|---:|---:|---:|---:|---|",
     ]
     for (agent, task), c in sorted(configs.items()):
+      rate = c.get("agent_steps_per_s")
       lines.append(
         f"| {agent} | {task} | {c['steps']:,} | {c['eval_every']:,} | {c['agents']} "
-        f"| {c['compile_s']} | {c['wall_s']} | {c['agent_steps_per_s']:,} | {c['date']} |"
+        f"| {c.get('compile_s', '—')} | {c.get('wall_s', '—')} "
+        f"| {'—' if rate is None else f'{rate:,}'} | {c['date']} |"
       )
   for key, data in sorted(runs.items()):
     figure = root / f"offpolicy_{key[0]}_{key[1]}.png"
