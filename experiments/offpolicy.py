@@ -229,6 +229,18 @@ class ReplayCarry:
   evaluated: jax.Array  # evaluations written
 
 
+def _lockstep(train_state: dict) -> tuple:
+  """The fields every agent of a study shares: the step count, the buffer's write position."""
+  buffer = train_state["replay_buffer"]
+  return train_state["global_step"], buffer.index, buffer.full
+
+
+def _with_lockstep(train_state: dict, lockstep: tuple) -> dict:
+  step, index, full = lockstep
+  buffer = train_state["replay_buffer"].replace(index=index, full=full)
+  return {**train_state, "global_step": step, "replay_buffer": buffer}
+
+
 def _with_buffer(carry: ReplayCarry, buffer) -> ReplayCarry:
   return carry.replace(train_state={**carry.train_state, "replay_buffer": buffer})
 
@@ -274,14 +286,23 @@ def replay_family(study: ReplayStudy) -> engine.Family:
     first = row(algo_i.eval_callback(algo_i, ts, ts.rng))
     return ReplayCarry(as_dict(ts), evals.at[0].set(first), jnp.ones((), jnp.int32))
 
-  def chunk_one(carry: ReplayCarry, nu, prob) -> ReplayCarry:
+  def chunk_one(carry: ReplayCarry, nu, prob, lockstep) -> ReplayCarry:
     algo_i = variant(nu, prob)
-    ts = state_class(**carry.train_state)
+    ts = state_class(**_with_lockstep(carry.train_state, lockstep))
     ts = jax.lax.fori_loop(0, iterations, lambda _, ts: algo_i.train_iteration(ts), ts)
     evaluation = row(algo_i.eval_callback(algo_i, ts, ts.rng))
     return ReplayCarry(
       as_dict(ts), carry.evals.at[carry.evaluated].set(evaluation), carry.evaluated + 1
     )
+
+  def run_chunk(carry: ReplayCarry, inputs) -> ReplayCarry:
+    # The agents step in lockstep: the step count and the replay buffer's write position
+    # are one value for all (agent 0's), unbatched, as in rejax's own vmapped `train`. A
+    # batched step count would turn rejax's `lax.cond`s (no update before learning starts,
+    # the target's interval) into selects that run both branches, and a batched write
+    # position the buffer's in-place writes into scatters: 2x slower (docs/offpolicy.md).
+    lockstep = _lockstep(jax.tree.map(lambda x: x[0], carry.train_state))
+    return jax.vmap(chunk_one, in_axes=(0, 0, 0, None))(carry, inputs[0], inputs[1], lockstep)
 
   def counts(carry: ReplayCarry) -> engine.Counts:
     done = (np.asarray(carry.evaluated) - 1) / chunks
@@ -319,7 +340,7 @@ def replay_family(study: ReplayStudy) -> engine.Family:
   return engine.Family(
     name=study.agent,
     init=lambda inputs: jax.vmap(init_one)(*inputs),
-    run_chunk=lambda carry, inputs: jax.vmap(chunk_one)(carry, *inputs[:2]),
+    run_chunk=run_chunk,
     evaluate=lambda carry, inputs: carry.evals,
     counts=counts,
     max_chunks=chunks,
