@@ -490,9 +490,9 @@ def run(
       if max_chunks is not None and calls >= max_chunks:
         break
       carry = program.run_chunk(carry, placed)
-      chunks += 1
       calls += 1
-      save_checkpoint(out_dir, family.to_checkpoint(carry), chunks)
+      save_checkpoint(out_dir, family.to_checkpoint(carry), chunks + 1)
+      chunks += 1  # after the save: an interruption names the checkpoint on disk
       counts = family.counts(carry)
       bar.update(
         counts.share, counts.items, counts.steps, first.share, first.steps,
