@@ -56,6 +56,7 @@ __all__ = [
   "machine_description",
   "package_versions",
   "prepare_out_dir",
+  "record_timing",
   "run",
   "save_checkpoint",
   "source_revision",
@@ -452,8 +453,8 @@ def run(
 ) -> dict[str, Any]:
   """Runs (or resumes, from a checkpoint in `out_dir`) a prepared study to its end.
 
-  The caller has written config.json (`prepare_out_dir`) and says whether to resume by the
-  checkpoint's presence. Args: `inputs` are the agents' inputs (host arrays, agents on axis
+  The caller has written config.json (`prepare_out_dir`); a checkpoint in `out_dir` is
+  resumed. Args: `inputs` are the agents' inputs (host arrays, agents on axis
   0); `write_results(out_dir, carry, scores)` writes the finished study's files (on the
   host: it is this study's, while the family may serve several, e.g. the seed parts of one
   study); `progress` prints a line to stderr after each chunk; `max_chunks` stops after this
