@@ -300,7 +300,8 @@ def replay_family(study: ReplayStudy) -> engine.Family:
     # are one value for all (agent 0's), unbatched, as in rejax's own vmapped `train`. A
     # batched step count would turn rejax's `lax.cond`s (no update before learning starts,
     # the target's interval) into selects that run both branches, and a batched write
-    # position the buffer's in-place writes into scatters: 0.43x the one-call runner (docs/offpolicy.md).
+    # position the buffer's in-place writes into scatters: 0.43x the one-call runner
+    # (docs/offpolicy.md).
     lockstep = _lockstep(jax.tree.map(lambda x: x[0], carry.train_state))
     return jax.vmap(chunk_one, in_axes=(0, 0, 0, None))(carry, inputs[0], inputs[1], lockstep)
 
