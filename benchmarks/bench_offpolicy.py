@@ -58,9 +58,7 @@ def main() -> None:
   n_agents = len(study.grid)
   agent_steps = n_agents * args.steps
 
-  _, train = offpolicy.make_study(
-    args.agent, args.task, args.steps, args.eval_every, learning_starts=args.learning_starts
-  )
+  _, train = offpolicy.make_study(study)
   inputs = study.agent_inputs()
   started = time.perf_counter()
   program = jax.jit(jax.vmap(train)).lower(*inputs).compile()
@@ -82,11 +80,7 @@ def main() -> None:
 
     engine.save_checkpoint = timed_save
     try:
-      path = offpolicy.run(
-        args.agent, args.task, out, steps=args.steps, eval_every=args.eval_every,
-        seeds=args.seeds, prob=study.prob, scale=study.scale,
-        learning_starts=args.learning_starts,
-      )  # fmt: skip
+      path = offpolicy.run(study, out)
     finally:
       engine.save_checkpoint = real_save
     timing = __import__("json").loads((out / "config.json").read_text())["timing"]

@@ -83,18 +83,80 @@ class CorruptedRewards:
     return self.env.observation_space(params.inner)
 
 
-def make_study(
-  agent: str,
-  task: str,
-  steps: int,
-  eval_every: int,
-  *,
-  tau: float = 0.005,
-  rule: str = "paper",
-  scale: float = 100.0,
-  learning_starts: int = LEARNING_STARTS,
-):
-  """The agent configured for the task, and `train(nu, prob, key) -> evaluations`.
+class ReplayStudy(NamedTuple):
+  """One replay-agent study: soft and t-soft x clean and corrupted x seeds of one
+  (agent, task). Hashable: the engine compiles one program per study without its seeds."""
+
+  agent: str
+  task: str
+  steps: int
+  eval_every: int
+  seeds: int = 10
+  first_seed: int = 0
+  prob: float = 0.01
+  scale: float = 100.0
+  tau: float = 0.005
+  rule: str = "paper"
+  learning_starts: int = LEARNING_STARTS
+
+  def check(self) -> None:
+    """Raises ValueError, naming the field and the valid values, for a study that cannot run."""
+    if self.agent not in AGENTS:
+      raise ValueError(f"unknown agent {self.agent!r}; valid: {', '.join(AGENTS)}")
+    task_spec(self.task, replay=True)  # ValueError listing the valid tasks
+    if self.rule not in tsoft_jax.RULES:
+      raise ValueError(f"unknown rule {self.rule!r}; valid: {', '.join(tsoft_jax.RULES)}")
+    positive = {"steps": self.steps, "eval_every": self.eval_every, "seeds": self.seeds}
+    for name, value in positive.items():
+      if int(value) != value or value < 1:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    if self.first_seed < 0 or self.learning_starts < 0:
+      raise ValueError("first_seed and learning_starts must be integers >= 0")
+    if not 0.0 <= self.prob <= 1.0:
+      raise ValueError(f"prob must be a probability in [0, 1], got {self.prob!r}")
+    if not 0.0 < self.tau <= 1.0:
+      raise ValueError(f"tau must be in (0, 1], got {self.tau!r}")
+
+  @property
+  def grid(self) -> list[tuple[float, float, int]]:
+    """(nu, corruption probability, seed) per agent, in the carry's order."""
+    conditions = [(nu, p) for nu in (math.inf, NU_TSOFT) for p in (0.0, self.prob)]
+    seeds = range(self.first_seed, self.first_seed + self.seeds)
+    return [(nu, p, s) for nu, p in conditions for s in seeds]
+
+  def agent_inputs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The traced per-agent inputs: nu, the corruption probability, the PRNG key."""
+    grid = self.grid
+    nus = np.array([g[0] for g in grid], np.float32)
+    probs = np.array([g[1] for g in grid], np.float32)
+    keys = np.asarray(jax.vmap(jax.random.PRNGKey)(jnp.array([g[2] for g in grid])))
+    return nus, probs, keys
+
+  def describe(self) -> dict:
+    """config.json's "study": what runs (the report reads tau, nu and the budget here)."""
+    return dict(
+      agent=self.agent,
+      task=self.task,
+      steps=self.steps,
+      eval_every=self.eval_every,
+      seeds=self.seeds,
+      first_seed=self.first_seed,
+      tau=self.tau,
+      nu_tsoft=NU_TSOFT,
+      rule=self.rule,
+      corruption=dict(
+        prob=self.prob,
+        scale=self.scale,
+        model="with probability prob the learning reward r is replaced by scale * r",
+      ),
+      rejax_defaults_otherwise=True,
+      learning_starts=self.learning_starts,
+      agents=len(self.grid),
+    )
+
+
+def make_study(study: ReplayStudy):
+  """The study's agent configured for its task, and `train(nu, prob, key) -> evaluations`.
 
   Evaluations (one before learning and one every `eval_every` steps): the mean clean return
   over the task's evaluation episodes, the critic target's mean / min / max tau_i, the
@@ -109,20 +171,20 @@ def make_study(
 
   from tsoft_jax.rejax import TSoftSAC, TSoftTD3
 
-  if agent not in AGENTS:
-    raise ValueError(f"unknown agent {agent!r}; valid: {', '.join(AGENTS)}")
-  env_name, backend, eval_episodes = task_spec(task, replay=True).replay  # ValueError: valid
+  study.check()
+  agent = study.agent
+  env_name, backend, eval_episodes = task_spec(study.task, replay=True).replay
   clean_env, clean_params = create(env_name, **({"backend": backend} if backend else {}))
   env = CorruptedRewards(clean_env)
-  rule_kw = tsoft_jax.RULES[rule]
+  rule_kw = tsoft_jax.RULES[study.rule]
   cls = {"sac": TSoftSAC, "td3": TSoftTD3}[agent]
   algo = cls.create(
     env=env,
-    env_params=CorruptedParams(inner=clean_params, scale=scale),
-    polyak=1.0 - tau,
-    total_timesteps=steps,
-    eval_freq=eval_every,
-    fill_buffer=learning_starts,
+    env_params=CorruptedParams(inner=clean_params, scale=study.scale),
+    polyak=1.0 - study.tau,
+    total_timesteps=study.steps,
+    eval_freq=study.eval_every,
+    fill_buffer=study.learning_starts,
     target_eps=rule_kw["eps"],
     target_warm_start=rule_kw["warm_start"],
   )
@@ -163,60 +225,6 @@ def make_study(
     return variant.train(key)[1]
 
   return algo, train
-
-
-class ReplayStudy(NamedTuple):
-  """One replay-agent study: soft and t-soft x clean and corrupted x seeds of one
-  (agent, task). Hashable: the engine compiles one program per study without its seeds."""
-
-  agent: str
-  task: str
-  steps: int
-  eval_every: int
-  seeds: int = 10
-  first_seed: int = 0
-  prob: float = 0.01
-  scale: float = 100.0
-  tau: float = 0.005
-  rule: str = "paper"
-  learning_starts: int = LEARNING_STARTS
-
-  @property
-  def grid(self) -> list[tuple[float, float, int]]:
-    """(nu, corruption probability, seed) per agent, in the carry's order."""
-    conditions = [(nu, p) for nu in (math.inf, NU_TSOFT) for p in (0.0, self.prob)]
-    seeds = range(self.first_seed, self.first_seed + self.seeds)
-    return [(nu, p, s) for nu, p in conditions for s in seeds]
-
-  def agent_inputs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The traced per-agent inputs: nu, the corruption probability, the PRNG key."""
-    grid = self.grid
-    nus = np.array([g[0] for g in grid], np.float32)
-    probs = np.array([g[1] for g in grid], np.float32)
-    keys = np.asarray(jax.vmap(jax.random.PRNGKey)(jnp.array([g[2] for g in grid])))
-    return nus, probs, keys
-
-  def describe(self) -> dict:
-    """config.json's "study": what runs (the report reads tau, nu and the budget here)."""
-    return dict(
-      agent=self.agent,
-      task=self.task,
-      steps=self.steps,
-      eval_every=self.eval_every,
-      seeds=self.seeds,
-      first_seed=self.first_seed,
-      tau=self.tau,
-      nu_tsoft=NU_TSOFT,
-      rule=self.rule,
-      corruption=dict(
-        prob=self.prob,
-        scale=self.scale,
-        model="with probability prob the learning reward r is replaced by scale * r",
-      ),
-      rejax_defaults_otherwise=True,
-      learning_starts=self.learning_starts,
-      agents=len(self.grid),
-    )
 
 
 @struct.dataclass
@@ -262,10 +270,7 @@ def replay_family(study: ReplayStudy) -> engine.Family:
   Build it from a study with `seeds=1, first_seed=0`: the keys are traced inputs, so every
   seed count and part shares the family (the program is compiled per agent count).
   """
-  algo, _ = make_study(
-    study.agent, study.task, study.steps, study.eval_every, tau=study.tau, rule=study.rule,
-    scale=study.scale, learning_starts=study.learning_starts,
-  )  # fmt: skip
+  algo, _ = make_study(study)
   chunks = int(np.ceil(algo.total_timesteps / algo.eval_freq))
   iterations = _iterations_per_eval(algo)
   state_class = type(jax.eval_shape(algo.init_state, jax.random.PRNGKey(0)))
@@ -368,32 +373,24 @@ def write_evals(path: Path, study: ReplayStudy, evals: np.ndarray) -> Path:
 
 
 def run(
-  agent: str,
-  task: str,
-  out_dir: Path,
+  study: ReplayStudy,
+  out_dir: str | Path,
   *,
-  steps: int,
-  eval_every: int,
-  seeds: int,
-  prob: float,
-  scale: float,
-  tau: float = 0.005,
-  rule: str = "paper",
-  learning_starts: int = LEARNING_STARTS,
-  first_seed: int = 0,
   progress: bool = False,
   max_chunks: int | None = None,
 ) -> Path | None:
-  """Runs (or resumes) soft and t-soft x clean and corrupted x seeds on the study engine:
-  one chunk per evaluation, a checkpoint after each, the agents sharded over the devices.
-  Writes evals.csv and config.json (what ran: tau, rule, learning_starts, budget, commit,
-  versions, machine, and this stretch's timing). Returns evals.csv's path, or None when
-  `max_chunks` stopped it early (resumable)."""
+  """Runs (or resumes) `study` (soft and t-soft x clean and corrupted x seeds) into `out_dir`
+  on the study engine: one chunk per evaluation, a checkpoint after each, the agents sharded
+  over the devices. Writes evals.csv and config.json (what ran: tau, rule, learning_starts,
+  budget, commit, versions, machine, and this stretch's timing). Returns evals.csv's path,
+  or None when `max_chunks` stopped it early (resumable).
+
+  Raises:
+    ValueError: a study that cannot run (`ReplayStudy.check`).
+    engine.StudyMismatchError: the folder holds another study (nothing is touched).
+  """
   out_dir = Path(out_dir)
-  study = ReplayStudy(
-    agent, task, steps, eval_every, seeds, first_seed, prob, scale, tau, rule, learning_starts
-  )
-  make_study(agent, task, steps, eval_every, tau=tau, rule=rule)  # ValueError: bad input
+  study.check()
   engine.prepare_out_dir(
     out_dir,
     study.describe(),
@@ -528,22 +525,12 @@ def main(argv: list[str] | None = None) -> int:
   from experiments import noise
 
   noise.silence()  # the known third-party messages a user cannot act on (experiments/noise.py)
+  study = ReplayStudy(
+    **{field: getattr(args, field) for field in ReplayStudy._fields if field != "eval_every"},
+    eval_every=args.eval_every or max(1, args.steps // 10),
+  )
   try:
-    path = run(
-      args.agent,
-      args.task,
-      args.out,
-      steps=args.steps,
-      eval_every=args.eval_every or max(1, args.steps // 10),
-      seeds=args.seeds,
-      prob=args.prob,
-      scale=args.scale,
-      tau=args.tau,
-      rule=args.rule,
-      learning_starts=args.learning_starts,
-      first_seed=args.first_seed,
-      progress=not args.quiet,
-    )
+    path = run(study, args.out, progress=not args.quiet)
   except ValueError as error:  # bad input, or a folder holding another study
     print(f"error: {error}", file=sys.stderr)
     return 2

@@ -1,6 +1,7 @@
 """The off-policy study: the outlier model, one tiny run of the whole program, its report."""
 
 import json
+import re
 import shutil
 
 import jax
@@ -57,6 +58,27 @@ def test_corruption_rate_is_the_probability():
   assert 0.008 < float(hits.mean()) < 0.012
 
 
+@pytest.mark.parametrize(
+  ("change", "message"),
+  [
+    ({"agent": "ppo"}, "unknown agent 'ppo'; valid: sac, td3"),
+    ({"task": "hopper"}, "unknown task 'hopper'; valid:"),
+    ({"rule": "mine"}, "unknown rule 'mine'; valid: paper"),
+    ({"steps": 0}, "steps must be a positive integer"),
+    ({"seeds": 1.5}, "seeds must be a positive integer"),
+    ({"first_seed": -1}, "first_seed and learning_starts must be integers >= 0"),
+    ({"prob": 1.5}, "prob must be a probability in [0, 1]"),
+    ({"tau": 0.0}, "tau must be in (0, 1]"),
+  ],
+)
+def test_a_study_that_cannot_run_is_refused_before_anything_is_written(change, message, tmp_path):
+  study = offpolicy.ReplayStudy("sac", "pendulum", 768, 256)._replace(**change)
+  with pytest.raises(ValueError, match=re.escape(message)):
+    offpolicy.run(study, tmp_path / "study")
+  assert not (tmp_path / "study").exists()
+  offpolicy.ReplayStudy("sac", "pendulum", 768, 256).check()  # the defaults are valid
+
+
 # One tiny study shape for every test here (one compiled program): 2 seeds x 4 conditions,
 # 3 chunks of 256 steps, learning from step 256.
 TINY = dict(steps=768, eval_every=256, seeds=2, prob=0.01, scale=100.0, tau=0.01, rule="mdrl",
@@ -64,7 +86,7 @@ TINY = dict(steps=768, eval_every=256, seeds=2, prob=0.01, scale=100.0, tau=0.01
 
 
 def _tiny(out, **kw):
-  return offpolicy.run("sac", "pendulum", out, **{**TINY, **kw})
+  return offpolicy.run(offpolicy.ReplayStudy("sac", "pendulum", **{**TINY, **kw}), out)
 
 
 @pytest.fixture(scope="module")
@@ -191,9 +213,8 @@ def test_the_engine_runs_rejax_own_steps_in_chunks(whole, tmp_path):
   )
   overlapping = [str(whole_dir), str(tmp_path / "seeds1-2")]
   assert offpolicy.main(["merge", *overlapping, "--out", str(tmp_path / "x")]) == 2
-  algo, train = offpolicy.make_study("sac", "pendulum", 768, 256, tau=0.01, rule="mdrl",
-                                     learning_starts=256)  # fmt: skip
   study = offpolicy.ReplayStudy("sac", "pendulum", **TINY)
+  algo, train = offpolicy.make_study(study)
   evals = jax.jit(jax.vmap(train))(*study.agent_inputs())
   one_call = np.stack([np.asarray(evals[f]) for f in offpolicy.EVAL_FIELDS], axis=-1)
   chunked = np.array([[float(r[f]) for f in offpolicy.EVAL_FIELDS] for r in whole])
