@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.config import EPISODES_FILE, SCORES_FILE, method_spec
-from experiments.results.files import per_seed_curves, read_csv, study_dirs
+from experiments.config import EPISODES_FILE, SCORES_FILE
+from experiments.results.files import method_specs, per_seed_curves, read_csv, study_dirs
 from experiments.results.stats import holm, mean_ci, scores_by_method, welch_p_value
 
 REFERENCE = "t-soft"
@@ -54,7 +54,8 @@ def score_lines(study: Path) -> list[str]:
       f"| {m} | {len(raw[m])} | {means[m]:.2f} | ±{halves[m]:.2f} | {ranked.index(m) + 1} |"
     )
   # "none": a copy every step (n = 1, tau = 1), i.e. no target network.
-  targets = [m for m in raw if tuple(method_spec(m).update[:2]) != (1, 1.0)]
+  specs = method_specs(study, raw)
+  targets = [m for m in raw if tuple(specs[m].update[:2]) != (1, 1.0)]
   lines += [
     "",
     f"Highest mean: {ranked[0]}; lowest: {ranked[-1]}. Smallest CI: {min(halves, key=halves.get)}"
@@ -87,9 +88,10 @@ def rate_share_lines(study: Path) -> list[str]:
   episode's mean tau_i is below tau, its max above, its min below (four decimals)."""
   rows = read_csv(study / EPISODES_FILE)
   lines = []
-  for method in dict.fromkeys(r["method"] for r in rows):
-    tau = method_spec(method).update.tau
-    if tau >= 1 or method_spec(method).update.nu == float("inf"):
+  specs = method_specs(study, dict.fromkeys(r["method"] for r in rows))
+  for method, spec in specs.items():
+    tau = spec.update.tau
+    if tau >= 1 or spec.update.nu == float("inf"):
       continue
     mine = [r for r in rows if r["method"] == method]
     for network in ("value", "policy"):

@@ -26,7 +26,10 @@ from experiments.config import (
   LOG_FIELDS,
   SCORES_FILE,
   TASKS,
+  MethodSpec,
   StudyConfig,
+  config_from_dict,
+  method_spec,
 )
 
 EPISODE_COLUMNS = ("task", "method", "seed", "episode", *LOG_FIELDS)
@@ -60,6 +63,19 @@ def write_csvs(
 def read_csv(path: Path) -> list[dict]:
   with open(path, newline="") as f:
     return list(csv.DictReader(f))
+
+
+def method_specs(out_dir: Path, names) -> dict[str, MethodSpec]:
+  """The `MethodSpec` of each method label in `names`, as the study ran it.
+
+  A study's config.json parses its methods once, under its own rule
+  (`StudyConfig.method_specs`); a label it does not list, or a folder whose config.json
+  holds no study (or that has none), is parsed from the label with the paper's rule.
+  """
+  path = Path(out_dir) / CONFIG_FILE
+  written = json.loads(path.read_text()) if path.exists() else {}
+  ran = config_from_dict(written["study"]).method_specs if "study" in written else {}
+  return {name: ran[name] if name in ran else method_spec(name) for name in names}
 
 
 def read_provenance(out_dir: Path) -> dict | None:

@@ -7,8 +7,9 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.config import EPISODES_FILE, SUMMARY_FILE, TASK_TABLE, method_spec
+from experiments.config import EPISODES_FILE, SUMMARY_FILE, TASK_TABLE
 from experiments.results.files import (
+  method_specs,
   per_seed_curves,
   read_corrections,
   read_csv,
@@ -174,7 +175,8 @@ def write_collection_report(root: Path, reference: str = "t-soft") -> Path:
     if task in TASK_TABLE and TASK_TABLE[task].optimum_score is not None:
       lines += ["", *_optimum_table(raw, rows, TASK_TABLE[task].optimum_score, reference)]
     lines += ["", *_late_table(rows, reference), ""]
-    lines += [*_rate_table(rows), "", *_divergence_table(rows, reference), ""]
+    specs = method_specs(path, dict.fromkeys(r["method"] for r in rows))
+    lines += [*_rate_table(rows, specs), "", *_divergence_table(rows, reference), ""]
   path = root / SUMMARY_FILE
   path.write_text("\n".join(lines))
   return path
@@ -277,7 +279,7 @@ def _late_table(rows: list[dict], reference: str) -> list[str]:
   return lines
 
 
-def _rate_table(rows: list[dict]) -> list[str]:
+def _rate_table(rows: list[dict], specs: dict) -> list[str]:
   """tau_i of the methods whose targets blend (tau < 1): the evidence of the paper's Fig. 6."""
 
   lines = [
@@ -294,7 +296,7 @@ def _rate_table(rows: list[dict]) -> list[str]:
   for r in rows:
     by_method[r["method"]].append(r)
   for method, method_rows in by_method.items():
-    tau = method_spec(method).update.tau
+    tau = specs[method].update.tau
     if tau >= 1:
       continue
     for network in ("value", "policy"):
