@@ -38,13 +38,31 @@ def resolved(config: StudyConfig) -> StudyConfig:
   return dataclasses.replace(config, task=task)
 
 
-@functools.lru_cache(maxsize=4)
+def program_config(config: StudyConfig) -> StudyConfig:
+  """The part of `config` that the compiled program depends on: the task (environment,
+  budget, step cap), the network, the chunk length and the test episodes. Everything else
+  is a traced per-agent input (`StudyConfig.agent_inputs`: the methods and their rule, the
+  seeds, the agent's and the optimiser's values) and is left at its default here."""
+  return StudyConfig(
+    task=config.task,
+    network=config.network,
+    chunk_steps=config.chunk_steps,
+    test_episodes=config.test_episodes,
+  )
+
+
 def actor_critic_family(config: StudyConfig) -> engine.Family:
   """The study's `engine.Family`; its inputs are `config.agent_inputs()` (seeds, specs).
 
-  Cached: one family, hence one compile, per config. Build it from a config whose
-  `first_seed` is 0: the seeds are traced inputs, so the parts of a study share it.
+  One family per `program_config`: studies that differ only in traced values (other
+  methods, rules, seeds or parts, agent or optimiser values) share it, hence share one
+  compiled program per agent count (`engine.compiled_program`).
   """
+  return _family(program_config(resolved(config)))
+
+
+@functools.lru_cache(maxsize=4)
+def _family(config: StudyConfig) -> engine.Family:
   trainer = make_train(config)
   budget = config.task.episode_budget
   max_steps = config.task.step_budget
@@ -105,7 +123,7 @@ def run_study(
     rerun="python -m experiments run --config " + str(out_dir / CONFIG_FILE),
     normalise=normalise,
   )
-  family = actor_critic_family(dataclasses.replace(config, first_seed=0))
+  family = actor_critic_family(config)
 
   def write(out_dir: Path, carry, scores) -> None:  # this part's seeds label the rows
     results.write_results(

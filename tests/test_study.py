@@ -35,9 +35,13 @@ def _git_source():
   }
 
 
+def _parsed(argv):
+  args = cli.build_parser().parse_args(["run", *argv])
+  return args, args.task, args.methods, args.episodes
+
+
 def tiny_config():
-  args = cli.build_parser().parse_args(["run", *TINY])
-  return cli._config(args, args.task, args.methods, args.episodes)
+  return cli._config(*_parsed(TINY))
 
 
 def read(path):
@@ -323,7 +327,13 @@ def test_checkpoints_of_mjx_states_round_trip(tmp_path):
   config = cli._config(args, args.task, args.methods, args.episodes)
   trainer = make_train(config)
   seeds, methods = config.agent_inputs()
-  carry = jax.jit(trainer.init)(seeds, methods)
+  # A carry of MJX's structure with distinct values in every leaf: compiling MJX's reset
+  # for a real one would take ~30 s and test nothing more about the file.
+  template = jax.eval_shape(trainer.init, seeds, methods)
+  carry = jax.tree.map(
+    lambda s: (np.arange(np.prod(s.shape, dtype=int)) % 7).astype(s.dtype).reshape(s.shape),
+    template,
+  )
   engine.save_checkpoint(tmp_path, carry, 3)
   fresh_template = jax.eval_shape(make_train(config).init, seeds, methods)
   restored, chunks = engine.load_checkpoint(tmp_path, fresh_template)
@@ -336,19 +346,28 @@ def test_checkpoints_of_mjx_states_round_trip(tmp_path):
 
 
 def test_one_study_compares_two_rules_side_by_side_from_the_command_line(tmp_path):
-  """t-soft (the study's default rule, the paper's), t-soft[rule=paper] and
-  t-soft[rule=mdrl;...] as three methods of one study (one compiled program): the labels
-  carry through the CSVs and the summary, the paper-rule agents repeat the default's, and
-  the MDRL rule's differ from them."""
+  """t-soft[rule=paper] and t-soft[rule=mdrl;...] as two methods of one study: the labels
+  carry through the CSVs and the summary, the paper-rule agents repeat the tiny study's
+  t-soft agents (the study's default rule is the paper's), and the MDRL rule's differ.
+  Both studies have 4 agents and differ only in traced values: one family, one program."""
   both = tmp_path / "both"
-  methods = "t-soft,t-soft[rule=paper],t-soft[rule=mdrl;nu=1,tau=0.5]"
+  methods = "t-soft[rule=paper],t-soft[rule=mdrl;nu=1,tau=0.5]"
   at = TINY.index("--methods")
-  assert cli.main(["run", *TINY[: at + 1], methods, *TINY[at + 2 :], "--out", str(both)]) == 0
+  argv = [*TINY[: at + 1], methods, *TINY[at + 2 :]]
+  assert study.actor_critic_family(tiny_config()) is study.actor_critic_family(
+    cli._config(*_parsed(argv))
+  )
+  compiles = engine.compiled_program.cache_info().misses
+  assert cli.main(["run", *argv, "--out", str(both)]) == 0
+  study.run_study(tiny_config(), tmp_path / "tiny", progress=False)
+  assert engine.compiled_program.cache_info().misses - compiles <= 1  # 0 if compiled before
   written = json.loads((both / "config.json").read_text())["study"]
-  assert written["methods"] == ["t-soft", "t-soft[rule=paper]", "t-soft[rule=mdrl;nu=1,tau=0.5]"]
+  assert written["methods"] == ["t-soft[rule=paper]", "t-soft[rule=mdrl;nu=1,tau=0.5]"]
   assert written["target_rule"] == "paper"
   rows = results.read_csv(both / "episodes.csv")
-  default, paper, mdrl = ([r for r in rows if r["method"] == m] for m in written["methods"])
+  paper, mdrl = ([r for r in rows if r["method"] == m] for m in written["methods"])
+  default = [r for r in results.read_csv(tmp_path / "tiny" / "episodes.csv")
+             if r["method"] == "t-soft"]  # fmt: skip
   assert len(paper) == len(mdrl) == len(default) == 4
   strip = lambda rs: [{k: v for k, v in r.items() if k != "method"} for r in rs]
   assert strip(paper) == strip(default)
