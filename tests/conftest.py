@@ -8,9 +8,18 @@ import pytest
 
 _SESSION_CACHE: list[str] = []
 
+# XLA:CPU compiles with LLVM's expensive optimisation passes off in the tests. Compiling is
+# most of the suite's time and this compiles 1.5x faster (the one-device reference run:
+# 38 s against 57.5 s, compile included); its numbers are bit-for-bit the default's (every
+# field of tests/reference_run.py's 300 steps, 2026-12-20). The sharded reference run
+# (test_reference_run.py) runs in a subprocess with the CLI's flags only, as studies do.
+# TSOFT_TEST_XLA_DEFAULTS=1 runs the whole suite with XLA's defaults.
+TEST_XLA_FLAG = "--xla_llvm_disable_expensive_passes=true"
+
 
 def pytest_configure(config):
-  """A compilation cache for the session, then the physics check.
+  """Faster XLA compiles (`TEST_XLA_FLAG`), a compilation cache for the session, then the
+  physics check.
 
   Many tests compile the same programs (the CLI's tiny study, the same agent at other
   budgets): JAX's persistent cache, in a fresh folder per session (and shared with the
@@ -20,6 +29,9 @@ def pytest_configure(config):
   Without it, every test that builds an environment fails deep inside Brax with the same
   traceback (MuJoCo 4.1 with brax 0.14.2: `no attribute 'geom_solmix'`).
   """
+  flags = os.environ.get("XLA_FLAGS", "")
+  if os.environ.get("TSOFT_TEST_XLA_DEFAULTS") != "1" and TEST_XLA_FLAG not in flags:
+    os.environ["XLA_FLAGS"] = f"{flags} {TEST_XLA_FLAG}".strip()  # before JAX's backend starts
   if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     _SESSION_CACHE.append(tempfile.mkdtemp(prefix="tsoft-jax-test-cache-"))
     os.environ["JAX_COMPILATION_CACHE_DIR"] = _SESSION_CACHE[0]

@@ -100,7 +100,8 @@ def test_same_key_same_rollout():
   a = reset(jax.random.split(jax.random.PRNGKey(3), 2))
   b = reset(jax.random.split(jax.random.PRNGKey(3), 2))
   for _ in range(3):
-    a, b = step(a, jnp.full((2, 1), 0.3)), step(b, jnp.full((2, 1), 0.3))
+    push = jnp.full((2, 1), 0.3, jnp.float32)
+    a, b = step(a, push), step(b, push)
   np.testing.assert_array_equal(a.obs, b.obs)
 
 

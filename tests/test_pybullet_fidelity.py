@@ -127,6 +127,8 @@ CARTPOLE_PYBULLET = [
 
 
 BATCH = 8  # every test steps 8 environments: one compiled reset and step per task
+# Actions are float32 arrays throughout: a weakly typed Python float (jnp.full(s, 0.3))
+# is another input type to jit, which would compile the step a second time.
 
 
 @functools.cache
@@ -202,7 +204,7 @@ def test_pybullet_reset_period_and_force(name):
   assert bool(jnp.all(jnp.abs(q[:, 1:] - offset) <= 0.1 + 1e-6))
   assert float(jnp.std(q[:, 1:])) > 0.03  # and really random
   # The force saturates at |a| = 1 (100 N swing-up, 200 N double): a = 5 moves like a = 1.
-  big = step(states, jnp.full((BATCH, 1), 5.0))
+  big = step(states, jnp.full((BATCH, 1), 5.0, jnp.float32))
   one = step(states, jnp.ones((BATCH, 1)))
   np.testing.assert_allclose(big.obs, one.obs, rtol=1e-6)
 
@@ -212,7 +214,7 @@ def test_swingup_observation_reward_never_done():
   assert env.observation_size == 5
   states = reset(jax.random.split(jax.random.PRNGKey(1), BATCH))
   for _ in range(50):
-    states = step(states, jnp.full((8, 1), -1.0))
+    states = step(states, jnp.full((8, 1), -1.0, jnp.float32))
     q, qd = states.physics.pipeline_state.q, states.physics.pipeline_state.qd
     expected = jnp.stack([q[:, 0], qd[:, 0], jnp.cos(q[:, 1]), jnp.sin(q[:, 1]), qd[:, 1]], 1)
     np.testing.assert_allclose(states.obs, expected, rtol=1e-6, atol=1e-7)
@@ -232,7 +234,7 @@ def test_double_pendulum_observation_reward_termination():
   states = reset(jax.random.split(jax.random.PRNGKey(2), BATCH))
   for _ in range(30):
     before = states
-    states = step(states, jnp.full((8, 1), 0.3))
+    states = step(states, jnp.full((8, 1), 0.3, jnp.float32))
     live = np.asarray(states.terminated) == 0  # not yet reset: physics is the stepped state
     q = np.asarray(states.physics.pipeline_state.q)[live]
     qd = np.asarray(states.physics.pipeline_state.qd)[live]
@@ -278,7 +280,7 @@ def cartpole_rollout(backend, force):
   states = start_at("cartpole", [r[0] for r in CARTPOLE_PYBULLET], backend)
   ended, first_end, observations = np.zeros(BATCH, bool), np.zeros(BATCH, int), []
   for t in range(200):
-    states = step(states, jnp.full((BATCH, 1), force(t) / 10.0))  # the policy's [-1, 1]
+    states = step(states, jnp.full((BATCH, 1), force(t) / 10.0, jnp.float32))  # in [-1, 1]
     observations.append(np.asarray(states.final_obs))
     done = np.asarray(states.terminated) > 0
     first_end[done & ~ended] = t + 1
@@ -312,13 +314,15 @@ def test_cartpole_reset_reward_limits_and_force():
   assert bool(jnp.all(jnp.abs(states.obs) <= 0.05 + 1e-7))
   assert float(jnp.std(states.obs)) > 0.015  # all four drawn, and really random
   # The force saturates at |a| = 1 (10 N): a = 5 moves like a = 1.
-  big = step(states, jnp.full((BATCH, 1), 5.0))
+  big = step(states, jnp.full((BATCH, 1), 5.0, jnp.float32))
   one = step(states, jnp.ones((BATCH, 1)))
   np.testing.assert_allclose(big.obs, one.obs, rtol=1e-6)
   np.testing.assert_array_equal(one.reward, 1.0)
   # Done exactly past |x| = 0.4 m or |theta| = 12 degrees, from the stepped state.
   for _ in range(20):
-    states = step(states, jnp.where(jnp.arange(BATCH)[:, None] % 2 == 0, 1.0, -0.3))
+    states = step(
+      states, jnp.where(jnp.arange(BATCH)[:, None] % 2 == 0, 1.0, -0.3).astype(jnp.float32)
+    )
     obs = np.asarray(states.final_obs)
     beyond = (np.abs(obs[:, 2]) > 0.4) | (np.abs(obs[:, 0]) > 12 * 2 * np.pi / 360)
     np.testing.assert_array_equal(np.asarray(states.terminated) > 0, beyond)

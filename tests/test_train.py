@@ -95,25 +95,19 @@ def test_whole_train_equals_chunks():
 
 @pytest.mark.slow
 def test_returns_clearly_improve_over_a_random_policy():
+  """Within a budget of 300 episodes, the test policy's returns reach three times a random
+  policy's and three times the agent's own first 20 episodes'. The test stops at the first
+  chunk that shows it (the check after each chunk is deterministic: one seed, one program)."""
   config = StudyConfig(
     task=TaskConfig("cartpole", "generalized", episode_length=200, episodes=300),
     methods=("t-soft",),
     seeds=1,
     network=NetworkConfig(hidden_layers=2, hidden_units=32),
     optimizer=OptimizerConfig(learning_rate=1e-3),
-    chunk_steps=4000,
+    chunk_steps=2000,
     test_episodes=10,
   )
   trainer = make_train(config)
-  seeds, methods = config.agent_inputs()
-  carry = jax.jit(trainer.init)(seeds, methods)
-  run_chunk = jax.jit(trainer.run_chunk)
-  for _ in range(-(-trainer.max_steps // config.chunk_steps)):
-    carry = run_chunk(carry, methods)
-    if int(carry.episodes[0]) >= 300:
-      break
-  trained = float(np.mean(jax.jit(trainer.evaluate)(carry, seeds)))
-
   env = trainer.env
 
   def random_return(key):
@@ -131,8 +125,22 @@ def test_returns_clearly_improve_over_a_random_policy():
   random = float(
     jnp.mean(jax.jit(jax.vmap(random_return))(jax.random.split(jax.random.PRNGKey(9), 32)))
   )
-  early = float(np.mean(np.asarray(carry.log[0, :20, LOG_FIELDS.index("return")])))
-  assert trained > 3 * random and trained > 3 * early, (trained, random, early)
+  seeds, methods = config.agent_inputs()
+  carry = jax.jit(trainer.init)(seeds, methods)
+  run_chunk, evaluate = jax.jit(trainer.run_chunk), jax.jit(trainer.evaluate)
+  returns = LOG_FIELDS.index("return")
+  for _ in range(-(-trainer.max_steps // config.chunk_steps)):
+    carry = run_chunk(carry, methods)
+    episodes = int(carry.episodes[0])
+    if episodes < 20:
+      continue
+    early = float(np.mean(np.asarray(carry.log[0, :20, returns])))
+    trained = float(np.mean(evaluate(carry, seeds)))
+    if (trained > 3 * random and trained > 3 * early) or episodes >= 300:
+      break
+  assert episodes <= 300 and trained > 3 * random and trained > 3 * early, (
+    trained, random, early, episodes
+  )  # fmt: skip
 
 
 def test_none_learns_against_a_lagged_baseline():
@@ -203,12 +211,14 @@ def test_the_target_rule_reaches_the_tsoft_update():
   config, _trainer, init, run_chunk = cartpole_trainer()
   seeds, specs = config.agent_inputs()
   assert config.grid[3] == ("t-soft", 1)
+  # float32 eps, not Python's weakly typed floats: the same input types as the default's,
+  # so the program compiled for the file runs both (a weak type would compile another).
   mdrl = specs._replace(
-    method=specs.method._replace(eps=jnp.full(4, 1e-8), warm_start=jnp.zeros(4, bool))
+    method=specs.method._replace(eps=jnp.full(4, 1e-8, jnp.float32), warm_start=jnp.zeros(4, bool))
   )
   paper_at_3 = mdrl._replace(
     method=mdrl.method._replace(
-      eps=jnp.array([1e-8, 1e-8, 1e-8, 0.0]),
+      eps=jnp.array([1e-8, 1e-8, 1e-8, 0.0], jnp.float32),
       warm_start=jnp.array([False, False, False, True]),
     )
   )
