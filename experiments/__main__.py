@@ -19,16 +19,17 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
 # Before any import of jax: one XLA CPU device per core, and in-place loop buffers
 # (experiments/xla_flags.py says why, with the measurements) -- for `python -m experiments`
 # only, not for a process that imports this module (a test session keeps its one device).
-from experiments.xla_flags import apply_cpu_flags
+from experiments.xla_flags import apply_cpu_flags, cpu_devices_from_argv
 
 if __name__ == "__main__":
-  apply_cpu_flags()
+  apply_cpu_flags(cores=cpu_devices_from_argv(sys.argv))
 
 import tsoft_jax
 from experiments.config import config_from_dict, method_spec, parse_rule, split_methods
@@ -135,6 +136,12 @@ def _study_args(p: argparse.ArgumentParser) -> None:
                  help="t-soft's epsilon in the ratio of eq. 8 (default: the rule's; paper 0,"
                  " mdrl 1e-8)")  # fmt: skip
   p.add_argument("--quiet", action="store_true", help="no progress bar")
+  p.add_argument("--cpu-devices", type=_positive_int, default=None,
+                 help="XLA CPU devices in this process (default: one per core; read before"
+                 " JAX starts, so only from the command line)")  # fmt: skip
+  from experiments import distributed
+
+  distributed.add_arguments(p)
 
 
 # Subcommands with command lines of their own: (module, help).
@@ -302,9 +309,18 @@ def main(argv: list[str] | None = None) -> int:
       print(path)
     return 0
 
-  from experiments import compat, noise
+  from experiments import compat, distributed, noise
 
+  if distributed.requested(args) and os.environ.get(distributed.CHILD_ENV) != "1":
+    # The study runs in a child, which JAX's runtime may abort when a peer is lost.
+    out = getattr(args, "out", None)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    return distributed.supervise(argv, out and str(out), args.heartbeat_timeout)
   try:
+    # Several processes: joined before JAX starts its backends; all but process 0 print
+    # nothing but errors (their stdout is dropped, the engine prints only in process 0).
+    if distributed.initialize(args) and not distributed.is_primary():
+      distributed.silence_stdout()
     noise.silence()  # the known third-party messages a user cannot act on (experiments/noise.py)
     # One line, not a traceback from deep inside Brax, when MuJoCo and Brax do not fit.
     compat.check_physics()

@@ -13,6 +13,13 @@ gives every family the same things:
 - `config.json`: the study as the family describes it, and the provenance of what ran
   (commit, versions, machine, start of each stretch, earlier stretches of a resumed study).
 
+Several processes (`jax.distributed`, `experiments.distributed`): the agents are sharded
+over the global mesh of every process's devices, each process places only its own agents'
+inputs, the host reads per chunk only the few per-agent counters `Family.progress` names
+(gathered to every process, so all of them decide together when the study ends), each
+process saves and restores its own agents' shard (orbax-checkpoint), and process 0 alone
+writes config.json, the results and the progress line.
+
 The engine knows nothing of any agent: a new family is a new `Family`, a new rule for all
 of them (a lock, a checksum) is one change here.
 """
@@ -36,15 +43,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import serialization
+from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 import tsoft_jax
 from experiments.compat import installed_versions
 from experiments.config import CHECKPOINT_FILE, CONFIG_FILE
 
+SHARDED_CHECKPOINT_DIR = "checkpoint.orbax"  # several processes: one folder per chunk
+
 __all__ = [
   "CHECKPOINT_FILE",
   "CONFIG_FILE",
+  "SHARDED_CHECKPOINT_DIR",
   "Counts",
   "Family",
   "Progress",
@@ -52,6 +63,9 @@ __all__ = [
   "agent_sharding",
   "compile_family",
   "compiled_program",
+  "has_checkpoint",
+  "host_view",
+  "is_primary",
   "load_checkpoint",
   "machine_description",
   "package_versions",
@@ -96,7 +110,11 @@ class Family:
     init: `inputs -> carry`, jittable; every leaf of both has the agents on axis 0.
     run_chunk: `(carry, inputs) -> carry`, jittable: one chunk of steps for every agent.
     evaluate: `(carry, inputs) -> scores`, jittable: run once the budget is done.
-    counts: `carry -> Counts` on the host (device arrays in, Python numbers out).
+    progress: `carry -> the few per-agent arrays counts reads` (e.g. episodes and steps);
+      the engine brings them to the host after each chunk (from every process).
+    counts: `progress on the host -> Counts` (NumPy arrays in, Python numbers out).
+    outputs: `carry -> the per-agent arrays the results are written from`, brought to the
+      host once, at the end (default: none; the scores always are).
     max_chunks: the most chunks the study can take (a bound on the loop; a study that is
       not `finished` after them is left unfinished).
     unit: what `Counts.items` counts, for the progress line.
@@ -110,8 +128,10 @@ class Family:
   init: Callable[[Any], Any]
   run_chunk: Callable[[Any, Any], Any]
   evaluate: Callable[[Any, Any], Any]
+  progress: Callable[[Any], Any]
   counts: Callable[[Any], Counts]
   max_chunks: int
+  outputs: Callable[[Any], Any] = lambda carry: None
   unit: str = "episodes"
   to_checkpoint: Callable[[Any], Any] = _identity
   from_checkpoint: Callable[[Any, Any], Any] = _identity
@@ -139,8 +159,43 @@ def agent_sharding(n_agents: int, devices: Sequence[jax.Device] | None = None) -
   if n_agents < 1 or not devices:
     raise ValueError(f"need at least one agent and one device, got {n_agents} and {devices}")
   count = max(d for d in range(1, len(devices) + 1) if n_agents % d == 0)
+  if jax.process_count() > 1 and count != len(devices):
+    raise ValueError(
+      f"{n_agents} agents do not split evenly over the {len(devices)} devices of"
+      f" {jax.process_count()} processes; use a multiple of {len(devices)} agents"
+    )
   mesh = Mesh(np.array(devices[:count]), ("agents",))
   return NamedSharding(mesh, PartitionSpec("agents"))
+
+
+def is_primary() -> bool:
+  """Whether this process writes the study's files and prints (process 0; the only one
+  without `jax.distributed`)."""
+  return jax.process_index() == 0
+
+
+def host_view(tree: Any) -> Any:
+  """`tree`'s arrays as NumPy arrays on this host, whole: with several processes, every
+  process's shards gathered to every process (a collective: all of them call it)."""
+  if jax.process_count() == 1:
+    return jax.device_get(tree)
+  return jax.tree.map(np.asarray, multihost_utils.process_allgather(tree, tiled=True))
+
+
+def place_inputs(inputs: Any, sharding: NamedSharding) -> Any:
+  """The agents' inputs (host arrays, agents on axis 0) on the devices of `sharding`; with
+  several processes each process places only its own agents' rows."""
+  if jax.process_count() == 1:
+    return jax.device_put(inputs, sharding)
+
+  def local(x):
+    x = np.asarray(x)
+    rows = [index[0] for index in sharding.addressable_devices_indices_map(x.shape).values()]
+    start = min(r.start or 0 for r in rows)
+    stop = max(x.shape[0] if r.stop is None else r.stop for r in rows)
+    return jax.make_array_from_process_local_data(sharding, x[start:stop], x.shape)
+
+  return jax.tree.map(local, inputs)
 
 
 # --- provenance -------------------------------------------------------------------------
@@ -232,24 +287,25 @@ def prepare_out_dir(
 
   Raises StudyMismatchError, touching nothing, if the folder holds another study.
   """
-  out_dir.mkdir(parents=True, exist_ok=True)
+  if is_primary():
+    out_dir.mkdir(parents=True, exist_ok=True)
   config_path = out_dir / CONFIG_FILE
-  has_checkpoint = (out_dir / CHECKPOINT_FILE).exists()
+  resume = has_checkpoint(out_dir)
   earlier_runs = []
   if config_path.exists():
     written = json.loads(config_path.read_text())
     existing = written.get("study")
     with contextlib.suppress(KeyError, TypeError, ValueError):
       existing = normalise(existing)
-    if existing != study and (has_checkpoint or (out_dir / results_file).exists()):
+    if existing != study and (resume or (out_dir / results_file).exists()):
       raise StudyMismatchError(
         f"{out_dir} holds a different study (its {CONFIG_FILE} differs from this one); "
         "use another --out folder or delete that one"
       )
-    if has_checkpoint:
+    if resume:
       # A resumed study keeps the provenance of the code that ran its earlier chunks.
       earlier_runs = [*written.get("earlier_runs", []), *_provenance_of(written)]
-  elif has_checkpoint:
+  elif resume:
     raise StudyMismatchError(
       f"{out_dir} has a checkpoint but no {CONFIG_FILE}; refusing to reuse it"
     )
@@ -272,8 +328,17 @@ def prepare_out_dir(
     "earlier_runs": distinct,
     "rerun": rerun,
   }
-  atomic_write(config_path, json.dumps(payload, indent=2).encode())
-  return has_checkpoint
+  if jax.process_count() > 1:
+    payload["processes"] = jax.process_count()
+  if is_primary():  # every process has checked the folder alike; one writes it
+    atomic_write(config_path, json.dumps(payload, indent=2).encode())
+  return resume
+
+
+def has_checkpoint(out_dir: Path) -> bool:
+  """Whether `out_dir` holds a checkpoint: one process's file, or several processes'
+  sharded folder with a complete chunk in it."""
+  return (out_dir / CHECKPOINT_FILE).exists() or bool(_sharded_steps(out_dir))
 
 
 def _provenance_of(written: dict) -> list[dict]:
@@ -284,7 +349,9 @@ def _provenance_of(written: dict) -> list[dict]:
 
 
 def record_timing(out_dir: Path, timing: dict) -> None:
-  """Adds this stretch's timing (compile, wall, agent-steps/s) to config.json."""
+  """Adds this stretch's timing (compile, wall, agent-steps/s) to config.json (process 0)."""
+  if not is_primary():
+    return
   path = out_dir / CONFIG_FILE
   written = json.loads(path.read_text())
   written["timing"] = timing
@@ -345,6 +412,101 @@ def load_checkpoint(
     raise StudyMismatchError(f"the checkpoint in {out_dir} does not fit this study")
   carry = jax.tree.unflatten(treedef, [jnp.asarray(leaf) for leaf in restored])
   return carry, int(state["chunks"])
+
+
+def _sharded_steps(out_dir: Path) -> list[int]:
+  """The chunks whose sharded checkpoint is complete (orbax renames a step's folder to its
+  number when every process has written it; an unfinished one keeps a temporary name)."""
+  folder = Path(out_dir) / SHARDED_CHECKPOINT_DIR
+  if not folder.is_dir():
+    return []
+  return sorted(int(p.name) for p in folder.iterdir() if p.name.isdigit())
+
+
+def _manager(out_dir: Path):
+  import orbax.checkpoint as ocp
+
+  options = ocp.CheckpointManagerOptions(
+    max_to_keep=2, enable_async_checkpointing=False, create=True
+  )  # the latest chunk and the one before it
+  return ocp.CheckpointManager((Path(out_dir) / SHARDED_CHECKPOINT_DIR).absolute(), options=options)
+
+
+def _topology() -> dict:
+  return {"processes": jax.process_count(), "devices": jax.device_count()}
+
+
+def _topology_text(topology: dict) -> str:
+  return f"{topology['processes']} process(es) with {topology['devices']} device(s) in all"
+
+
+def save_sharded_checkpoint(out_dir: Path, carry: Any, chunks: int) -> None:
+  """Several processes: each writes its own agents' shard of the carry (orbax-checkpoint;
+  nothing is gathered), with the structure and the topology that wrote it. Collective."""
+  import orbax.checkpoint as ocp
+
+  leaves = {str(i): leaf for i, leaf in enumerate(jax.tree.leaves(carry))}
+  meta = {"paths": _leaf_paths(carry), "chunks": chunks, **_topology()}
+  manager = _manager(out_dir)
+  manager.save(
+    chunks,
+    args=ocp.args.Composite(leaves=ocp.args.StandardSave(leaves), meta=ocp.args.JsonSave(meta)),
+  )
+  manager.wait_until_finished()
+
+
+def load_sharded_checkpoint(
+  out_dir: Path, template: Any, sharding: NamedSharding
+) -> tuple[Any, int]:
+  """Restores the latest complete sharded checkpoint, each process its own agents' shard.
+  A checkpoint of another study, or written by another topology, is refused with one line
+  naming both topologies (the agents' split over the devices would differ)."""
+  import orbax.checkpoint as ocp
+
+  steps = _sharded_steps(out_dir)
+  manager = _manager(out_dir)
+  meta = manager.restore(steps[-1], args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
+  written = {k: meta.get(k) for k in ("processes", "devices")}
+  if written != _topology():
+    raise StudyMismatchError(
+      f"the checkpoint in {out_dir} was written by {_topology_text(written)}; this run has"
+      f" {_topology_text(_topology())}: run it on the same topology, or use another --out"
+    )
+  if meta["paths"] != _leaf_paths(template):
+    raise StudyMismatchError(f"the checkpoint in {out_dir} does not fit this study")
+  leaves, treedef = jax.tree.flatten(template)
+  abstract = {
+    str(i): jax.ShapeDtypeStruct(leaf.shape, leaf.dtype, sharding=sharding)
+    for i, leaf in enumerate(leaves)
+  }
+  restored = manager.restore(
+    steps[-1], args=ocp.args.Composite(leaves=ocp.args.StandardRestore(abstract))
+  )["leaves"]
+  return jax.tree.unflatten(treedef, [restored[str(i)] for i in range(len(leaves))]), int(
+    meta["chunks"]
+  )
+
+
+def _restore(out_dir: Path, family: Family, template: Any, sharding: NamedSharding):
+  """The checkpoint in `out_dir` as a carry on the devices, and its chunk count."""
+  sharded = bool(_sharded_steps(out_dir))
+  if sharded != (jax.process_count() > 1):
+    written = "several processes" if sharded else "one process"
+    raise StudyMismatchError(
+      f"the checkpoint in {out_dir} was written by {written}; this run has"
+      f" {_topology_text(_topology())}: run it on the same topology, or use another --out"
+    )
+  if sharded:
+    return load_sharded_checkpoint(out_dir, template, sharding)
+  carry, chunks = load_checkpoint(out_dir, template, family.from_checkpoint)
+  return jax.device_put(carry, sharding), chunks
+
+
+def _save(out_dir: Path, family: Family, carry: Any, chunks: int) -> None:
+  if jax.process_count() > 1:
+    save_sharded_checkpoint(out_dir, carry, chunks)
+  else:
+    save_checkpoint(out_dir, family.to_checkpoint(carry), chunks)
 
 
 # --- progress ---------------------------------------------------------------------------
@@ -455,10 +617,11 @@ def run(
 
   The caller has written config.json (`prepare_out_dir`); a checkpoint in `out_dir` is
   resumed. Args: `inputs` are the agents' inputs (host arrays, agents on axis
-  0); `write_results(out_dir, carry, scores)` writes the finished study's files (on the
-  host: it is this study's, while the family may serve several, e.g. the seed parts of one
-  study); `progress` prints a line to stderr after each chunk; `max_chunks` stops after this
-  many chunks in this call (tests of resume), leaving the study resumable, unwritten.
+  0); `write_results(out_dir, outputs, scores)` writes the finished study's files from the
+  family's `outputs` and the scores, on the host, in process 0 (it is this study's, while
+  the family may serve several, e.g. the seed parts of one study); `progress` prints a line
+  to stderr after each chunk (process 0); `max_chunks` stops after this many chunks in this
+  call (tests of resume), leaving the study resumable, unwritten.
 
   Returns a dict with "finished", "out_dir", and when finished "scores" (the evaluation)
   and "timing" (compile, wall and agent-steps/s of this call).
@@ -467,22 +630,23 @@ def run(
   start = time.perf_counter()
   program = compile_family(family, inputs)
   compile_s = time.perf_counter() - start
+  progress = progress and is_primary()  # the other processes print nothing but errors
   if progress:
     devices = len(program.sharding.mesh.devices.flat)
     n_agents = len(jax.tree.leaves(inputs)[0])
+    processes = f" in {jax.process_count()} processes" if jax.process_count() > 1 else ""
     print(
       f"compiled the study in {compile_s:.1f} s"
-      f" ({n_agents} agents on {devices} device{'s' if devices > 1 else ''})",
+      f" ({n_agents} agents on {devices} device{'s' if devices > 1 else ''}{processes})",
       file=sys.stderr,
     )
-  placed = jax.device_put(inputs, program.sharding)
+  placed = place_inputs(inputs, program.sharding)
   carry = program.init(placed)
   chunks = 0
-  if (out_dir / CHECKPOINT_FILE).exists():
+  if has_checkpoint(out_dir):
     template = jax.eval_shape(family.init, placed)
-    carry, chunks = load_checkpoint(out_dir, template, family.from_checkpoint)
-    carry = jax.device_put(carry, program.sharding)
-  counts = family.counts(carry)
+    carry, chunks = _restore(out_dir, family, template, program.sharding)
+  counts = family.counts(host_view(family.progress(carry)))
   bar = Progress(enabled=progress, unit=family.unit)
   first, calls = counts, 0
   looped = time.perf_counter()
@@ -492,30 +656,33 @@ def run(
         break
       carry = program.run_chunk(carry, placed)
       calls += 1
-      save_checkpoint(out_dir, family.to_checkpoint(carry), chunks + 1)
+      _save(out_dir, family, carry, chunks + 1)
       chunks += 1  # after the save: an interruption names the checkpoint on disk
-      counts = family.counts(carry)
+      counts = family.counts(host_view(family.progress(carry)))
       bar.update(
         counts.share, counts.items, counts.steps, first.share, first.steps,
         counts.slowest, first.slowest,
       )  # fmt: skip
   except KeyboardInterrupt:
     bar.close()
-    print(
-      f"\ninterrupted: the checkpoint after chunk {chunks} is in {out_dir}; run the same"
-      " command again to resume",
-      file=sys.stderr,
-    )
+    if is_primary():
+      print(
+        f"\ninterrupted: the checkpoint after chunk {chunks} is in {out_dir}; run the same"
+        " command again to resume",
+        file=sys.stderr,
+      )
     raise
   bar.close()
   if not counts.finished:
     return {"finished": False, "out_dir": str(out_dir)}
-  scores = jax.device_get(program.evaluate(carry, placed))
+  scores = host_view(program.evaluate(carry, placed))
+  outputs = host_view(family.outputs(carry))
   loop_s = time.perf_counter() - looped
   timing = {
     "compile_s": round(compile_s, 1),
     "wall_s": round(time.perf_counter() - start, 1),
     "agent_steps_per_s": round((counts.steps - first.steps) / loop_s) if loop_s > 0 else None,
   }
-  write_results(out_dir, carry, scores)
+  if is_primary():
+    write_results(out_dir, outputs, scores)
   return {"finished": True, "out_dir": str(out_dir), "scores": scores, "timing": timing}

@@ -310,12 +310,12 @@ def replay_family(study: ReplayStudy) -> engine.Family:
     lockstep = _lockstep(jax.tree.map(lambda x: x[0], carry.train_state))
     return jax.vmap(chunk_one, in_axes=(0, 0, 0, None))(carry, inputs[0], inputs[1], lockstep)
 
-  def counts(carry: ReplayCarry) -> engine.Counts:
-    done = (np.asarray(carry.evaluated) - 1) / chunks
-    steps = np.asarray(carry.train_state["global_step"])
+  def counts(progress) -> engine.Counts:
+    evaluated, steps = progress
+    done = (evaluated - 1) / chunks
     return engine.Counts(
-      float(done.mean()), float(done.min()), int(np.asarray(carry.evaluated).min()),
-      int(steps.sum()), bool((done >= 1).all()),
+      float(done.mean()), float(done.min()), int(evaluated.min()), int(steps.sum()),
+      bool((done >= 1).all()),
     )  # fmt: skip
 
   def to_checkpoint(carry: ReplayCarry) -> ReplayCarry:
@@ -348,6 +348,7 @@ def replay_family(study: ReplayStudy) -> engine.Family:
     init=lambda inputs: jax.vmap(init_one)(*inputs),
     run_chunk=run_chunk,
     evaluate=lambda carry, inputs: carry.evals,
+    progress=lambda carry: (carry.evaluated, carry.train_state["global_step"]),
     counts=counts,
     max_chunks=chunks,
     unit="evaluations",
@@ -401,7 +402,7 @@ def run(
   )
   family = replay_family(study._replace(seeds=1, first_seed=0))
 
-  def write(out_dir: Path, carry, evals) -> None:
+  def write(out_dir: Path, outputs, evals) -> None:
     write_evals(out_dir / EVALS_FILE, study, np.asarray(evals))
 
   outcome = engine.run(
@@ -504,6 +505,12 @@ def main(argv: list[str] | None = None) -> int:
                  " default 2048)")  # fmt: skip
   r.add_argument("--out", type=Path, required=True)
   r.add_argument("--quiet", action="store_true", help="no progress line")
+  r.add_argument("--cpu-devices", type=int, default=None,
+                 help="XLA CPU devices in this process (default: one per core; read before"
+                 " JAX starts, so only from the command line)")  # fmt: skip
+  from experiments import distributed
+
+  distributed.add_arguments(r)
   m = sub.add_parser("merge", help="join seed parts (--first-seed) into the whole study")
   m.add_argument("parts", type=Path, nargs="+")
   m.add_argument("--out", type=Path, required=True)
@@ -522,8 +529,20 @@ def main(argv: list[str] | None = None) -> int:
       print(f"error: {error}", file=sys.stderr)
       return 2
     return 0
-  from experiments import noise
+  import os
 
+  from experiments import distributed, noise
+
+  if distributed.requested(args) and os.environ.get(distributed.CHILD_ENV) != "1":
+    # The study runs in a child, which JAX's runtime may abort when a peer is lost.
+    rest = sys.argv[2:] if argv is None else list(argv)
+    return distributed.supervise(["offpolicy", *rest], str(args.out), args.heartbeat_timeout)
+  try:
+    if distributed.initialize(args) and not distributed.is_primary():
+      distributed.silence_stdout()
+  except ValueError as error:
+    print(f"error: {error}", file=sys.stderr)
+    return 2
   noise.silence()  # the known third-party messages a user cannot act on (experiments/noise.py)
   study = ReplayStudy(
     **{field: getattr(args, field) for field in ReplayStudy._fields if field != "eval_every"},

@@ -67,10 +67,10 @@ def _family(config: StudyConfig) -> engine.Family:
   budget = config.task.episode_budget
   max_steps = config.task.step_budget
 
-  def counts(carry) -> engine.Counts:
+  def counts(progress) -> engine.Counts:
     # An agent is done after its episode budget or its step cap, whichever comes first.
-    episodes = np.minimum(np.asarray(carry.episodes), budget)
-    steps = np.asarray(carry.steps)
+    episodes, steps = progress
+    episodes = np.minimum(episodes, budget)
     share = np.maximum(episodes / budget, np.minimum(steps, max_steps) / max_steps)
     finished = (episodes >= budget) | (steps >= max_steps)
     return engine.Counts(
@@ -83,8 +83,10 @@ def _family(config: StudyConfig) -> engine.Family:
     init=lambda inputs: trainer.init(*inputs),
     run_chunk=lambda carry, inputs: trainer.run_chunk(carry, inputs[1]),
     evaluate=lambda carry, inputs: trainer.evaluate(carry, inputs[0]),
+    progress=lambda carry: (carry.episodes, carry.steps),
     counts=counts,
     max_chunks=-(-trainer.max_steps // config.chunk_steps),
+    outputs=lambda carry: (carry.log, carry.episodes),
   )
 
 
@@ -125,10 +127,9 @@ def run_study(
   )
   family = actor_critic_family(config)
 
-  def write(out_dir: Path, carry, scores) -> None:  # this part's seeds label the rows
-    results.write_results(
-      out_dir, config, np.asarray(carry.log), np.asarray(carry.episodes), np.asarray(scores)
-    )
+  def write(out_dir: Path, outputs, scores) -> None:  # this part's seeds label the rows
+    log, episodes = outputs
+    results.write_results(out_dir, config, log, episodes, np.asarray(scores))
 
   outcome = engine.run(
     family, config.agent_inputs(), out_dir, write, progress=progress, max_chunks=max_chunks

@@ -43,3 +43,17 @@ def apply_cpu_flags(
   extra = [f"--{name}={value}" for name, value in cpu_flags(cores).items() if name not in flags]
   environ["XLA_FLAGS"] = " ".join([flags, *extra]).strip()
   return environ["XLA_FLAGS"]
+
+
+def cpu_devices_from_argv(argv: list[str]) -> int | None:
+  """The value of a `--cpu-devices N` (or `--cpu-devices=N`) on a command line, or None
+  (also for a malformed one: the argument parser reports it)."""
+  for i, arg in enumerate(argv):
+    value = None
+    if arg == "--cpu-devices" and i + 1 < len(argv):
+      value = argv[i + 1]
+    elif arg.startswith("--cpu-devices="):
+      value = arg.partition("=")[2]
+    if value is not None:
+      return int(value) if value.isdigit() and int(value) > 0 else None
+  return None

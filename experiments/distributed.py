@@ -1,0 +1,158 @@
+"""Studies over several processes: JAX's multi-controller runtime (`jax.distributed`).
+
+One process per host (or per GPU), every process running the same command; together they
+form one global mesh of all their devices, over which the study engine shards the agents
+(`experiments.engine`). The processes find each other through a coordinator, given on the
+command line or detected from the cluster's environment:
+
+  # two processes on this machine, one CPU device each (two shells, or `&`)
+  python -m experiments run ... --cpu-devices 1 --coordinator localhost:12355 \\
+      --num-processes 2 --process-id 0
+  python -m experiments run ... --cpu-devices 1 --coordinator localhost:12355 \\
+      --num-processes 2 --process-id 1
+
+  # under SLURM or Open MPI (`srun`, `mpirun`): the runtime reads the topology itself
+  python -m experiments run ... --distributed auto
+
+On CPUs the collectives run over gloo (`jax_cpu_collectives_implementation`); on GPUs over
+NCCL. A process that dies is noticed by the others through the coordinator's heartbeat
+(`HEARTBEAT_S`): they end instead of waiting for it. JAX's runtime ends them with an abort
+and a C++ stack trace, so the command runs its study in a child process (`supervise`) and
+says in one line which process was lost and how to resume.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+
+CHILD_ENV = "TSOFT_JAX_DISTRIBUTED_CHILD"  # set in the supervised child
+_FATAL = "the JAX distributed service detected fatal errors"
+_LOST = re.compile(r"Task (\d+) heartbeat timeout")
+
+HEARTBEAT_S = 30  # default: a lost process ends the others' wait after this many seconds
+INITIALIZATION_S = 120  # how long a process waits for the others to start
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+  """The process-topology flags of every subcommand that trains."""
+  group = parser.add_argument_group("several processes (jax.distributed)")
+  group.add_argument(
+    "--distributed",
+    choices=("off", "auto"),
+    default="off",
+    help="auto: join the processes the cluster started (SLURM, Open MPI), which"
+    " jax.distributed detects; off (default): one process, unless --coordinator is given",
+  )
+  group.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                     help="process 0's address; with --num-processes and --process-id")  # fmt: skip
+  group.add_argument("--num-processes", type=int, default=None, metavar="N")
+  group.add_argument("--process-id", type=int, default=None, metavar="I")
+  group.add_argument("--heartbeat-timeout", type=int, default=HEARTBEAT_S, metavar="S",
+                     help="seconds without a heartbeat after which a process counts as lost"
+                     f" and the others stop (default {HEARTBEAT_S})")  # fmt: skip
+
+
+def initialize(args: argparse.Namespace) -> bool:
+  """Joins the processes the flags name, before JAX starts its backends. Returns whether
+  this run has several processes. Raises ValueError for an incomplete or bad topology."""
+  manual = (args.coordinator, args.num_processes, args.process_id)
+  if args.distributed == "off" and all(v is None for v in manual):
+    return False
+  if args.distributed == "off" and any(v is None for v in manual):
+    raise ValueError("--coordinator, --num-processes and --process-id go together")
+  if args.distributed == "off" and not 0 <= args.process_id < args.num_processes:
+    raise ValueError(f"--process-id must be in [0, {args.num_processes}), got {args.process_id}")
+  import jax
+
+  jax.config.update("jax_cpu_collectives_implementation", "gloo")
+  kwargs = {
+    "heartbeat_timeout_seconds": args.heartbeat_timeout,
+    "initialization_timeout": INITIALIZATION_S,
+  }
+  if args.distributed == "auto":
+    jax.distributed.initialize(**kwargs)
+  else:
+    jax.distributed.initialize(args.coordinator, args.num_processes, args.process_id, **kwargs)
+  return jax.process_count() > 1
+
+
+def is_primary() -> bool:
+  """Whether this is process 0 (the one that writes and prints), or the only process."""
+  import jax
+
+  return jax.process_index() == 0
+
+
+def requested(args: argparse.Namespace) -> bool:
+  """Whether the flags ask for several processes."""
+  return args.distributed != "off" or args.coordinator is not None
+
+
+def supervise(argv: list[str], out_dir: str | None = None, heartbeat_s: int = HEARTBEAT_S) -> int:
+  """Runs `python -m experiments *argv` as a child process and returns its exit status.
+
+  The child's output passes through unchanged, until JAX's runtime aborts it because
+  another process stopped answering: then its stack trace is dropped for one line naming
+  the lost process, and the status is 1. SIGTERM is passed on to the child; Ctrl-C reaches
+  it from the terminal (the parent waits for it to save and exit).
+  """
+  env = dict(os.environ, **{CHILD_ENV: "1"})
+  child = subprocess.Popen(
+    [sys.executable, "-m", "experiments", *argv], env=env, stdout=subprocess.PIPE,
+    stderr=subprocess.PIPE, text=True,
+  )  # fmt: skip
+  # gloo's "[Gloo] Rank 0 is connected to 1 peer ranks" (C++, on stdout) says nothing to act on.
+  relay = threading.Thread(target=_relay_stdout, args=(child.stdout,), daemon=True)
+  relay.start()
+  previous = {
+    signal.SIGTERM: signal.signal(signal.SIGTERM, lambda n, f: child.send_signal(n)),
+    signal.SIGINT: signal.signal(signal.SIGINT, signal.SIG_IGN),
+  }
+  lost, fatal = None, False
+  try:
+    for line in child.stderr:
+      found = _LOST.search(line)
+      if found and lost is None:
+        lost = int(found.group(1))
+      fatal = fatal or _FATAL in line
+      if not fatal:
+        sys.stderr.write(line)
+        sys.stderr.flush()
+    status = child.wait()
+    relay.join()
+  finally:
+    for number, handler in previous.items():
+      signal.signal(number, handler)
+  if fatal or lost is not None:
+    who = f"process {lost}" if lost is not None else "another process"
+    where = f" in {out_dir}" if out_dir else ""
+    print(
+      f"error: {who} of the study stopped answering (no heartbeat for {heartbeat_s} s), so"
+      f" this process stopped too; the last complete checkpoint{where} is kept: start every"
+      " process again with the same command to resume",
+      file=sys.stderr,
+    )
+    return 1
+  return status if status >= 0 else 128 - status
+
+
+def _relay_stdout(stream) -> None:
+  for line in stream:
+    if not line.startswith("[Gloo] "):
+      sys.stdout.write(line)
+      sys.stdout.flush()
+
+
+def silence_stdout() -> None:
+  """Drops this process's standard output, Python's and the C++ libraries' alike (fd 1):
+  the processes other than 0 print nothing but errors."""
+  sys.stdout.flush()
+  devnull = os.open(os.devnull, os.O_WRONLY)
+  os.dup2(devnull, 1)
+  os.close(devnull)

@@ -1,0 +1,102 @@
+"""A study on several processes (jax.distributed, gloo on CPU): two local processes of one
+CPU device each write the CSVs of one process with two devices, byte for byte, and a study
+whose second process is killed ends with one line and resumes to the same CSVs."""
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+# 20 episodes of 10 steps in chunks of 20 steps: 10 chunks, a checkpoint after each.
+STUDY = [
+  "run", "--task", "swingup", "--backend", "generalized", "--methods", "none,t-soft",
+  "--seeds", "2", "--episodes", "20", "--episode-length", "10", "--hidden-layers", "1",
+  "--hidden-units", "8", "--chunk-steps", "20", "--test-episodes", "2", "--quiet",
+]  # fmt: skip
+CSVS = ("episodes.csv", "scores.csv")
+
+
+def _free_port() -> int:
+  with socket.socket() as s:
+    s.bind(("localhost", 0))
+    return s.getsockname()[1]
+
+
+def _start(out: Path, *extra: str) -> subprocess.Popen:
+  env = dict(os.environ, JAX_PLATFORMS="cpu")
+  env.pop("XLA_FLAGS", None)  # the CLI's own flags, as a user's run has them
+  return subprocess.Popen(
+    [sys.executable, "-m", "experiments", *STUDY, "--out", str(out), *extra],
+    cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    start_new_session=True,  # its own process group: a kill takes the command and its child
+  )  # fmt: skip
+
+
+def _two_processes(out: Path) -> list[subprocess.Popen]:
+  topology = ["--cpu-devices", "1", "--coordinator", f"localhost:{_free_port()}",
+              "--num-processes", "2", "--heartbeat-timeout", "5"]  # fmt: skip
+  return [_start(out, *topology, "--process-id", str(i)) for i in (1, 0)][::-1]
+
+
+def _finish(process: subprocess.Popen, timeout: float = 300) -> tuple[int, str, str]:
+  out, err = process.communicate(timeout=timeout)
+  return process.returncode, out, err
+
+
+@pytest.fixture(scope="module")
+def one_process(tmp_path_factory) -> Path:
+  """The study on one process with two CPU devices."""
+  out = tmp_path_factory.mktemp("one") / "study"
+  code, _, err = _finish(_start(out, "--cpu-devices", "2"))
+  assert code == 0, err[-3000:]
+  return out
+
+
+def test_two_processes_write_one_process_csvs_byte_for_byte(one_process, tmp_path):
+  out = tmp_path / "two"
+  first, second = (_finish(p) for p in _two_processes(out))
+  assert first[0] == 0, first[2][-3000:]
+  assert second[0] == 0, second[2][-3000:]
+  for name in CSVS:
+    assert (out / name).read_bytes() == (one_process / name).read_bytes(), name
+  assert json.loads((out / "config.json").read_text())["processes"] == 2
+  assert first[1].startswith("results: ") and f"{out}/summary.md" in first[1]  # no gloo line
+  assert second[1] == ""  # process 1 prints nothing
+  assert "Traceback" not in second[2]
+  assert sorted(p.name for p in (out / "checkpoint.orbax").iterdir()) == ["10", "9"]
+
+
+def test_a_killed_process_ends_the_study_in_one_line_and_it_resumes(one_process, tmp_path):
+  out = tmp_path / "killed"
+  first, second = _two_processes(out)
+  steps = out / "checkpoint.orbax"
+  deadline = time.time() + 240
+  while time.time() < deadline and not (steps.is_dir() and any(
+    p.name.isdigit() for p in steps.iterdir()
+  )):  # fmt: skip
+    time.sleep(0.2)
+  os.killpg(second.pid, signal.SIGKILL)  # as a lost node: the command and its study
+  killed = time.time()
+  code, _, err = _finish(first, timeout=180)
+  waited = time.time() - killed
+  if code == 0:  # process 0 had finished before the kill: nothing to test
+    pytest.skip("the study finished before its second process was killed")
+  assert code == 1, err[-3000:]
+  lines = [line for line in err.splitlines() if line.strip() and "Gloo" not in line]
+  assert lines[-1].startswith("error: process 1 of the study stopped answering"), lines[-5:]
+  assert "start every process again with the same command to resume" in lines[-1]
+  assert "Check failure stack trace" not in err and waited < 60
+  _finish(second)
+  # The same command on both processes resumes from the last complete checkpoint.
+  again = [_finish(p) for p in _two_processes(out)]
+  assert [a[0] for a in again] == [0, 0], again[0][2][-3000:]
+  for name in CSVS:
+    assert (out / name).read_bytes() == (one_process / name).read_bytes(), name
+  assert json.loads((out / "config.json").read_text())["earlier_runs"]
