@@ -453,3 +453,18 @@ def test_progress_extrapolates_the_slowest_agent_not_the_mean():
   # Without the slowest agent's share the mean's extrapolation is what it shows.
   bar.update(0.5, episodes=50, steps=5000, start_done=0.0, start_steps=0)
   assert "remaining 0:01:4" in stream.getvalue().splitlines()[-1]
+
+
+def test_a_checkpoint_of_several_processes_is_refused_on_one(tmp_path, capsys):
+  """A folder checkpointed by a study on several processes (`checkpoint.orbax/<chunk>`)
+  resumes only on several: one process refuses it in one line naming both topologies."""
+  out = tmp_path / "study"
+  study.run_study(tiny_config(), out, max_chunks=1, progress=False)
+  (out / "checkpoint.msgpack").unlink()
+  (out / "checkpoint.orbax" / "1").mkdir(parents=True)
+  assert cli.main(["run", *TINY, "--out", str(out)]) == 2
+  error = capsys.readouterr().err.strip()
+  assert error == (
+    f"error: the checkpoint in {out} was written by several processes; this run has"
+    " 1 process(es) with 1 device(s) in all: run it on the same topology, or use another --out"
+  )
