@@ -445,7 +445,8 @@ def save_sharded_checkpoint(out_dir: Path, carry: Any, chunks: int) -> None:
   nothing is gathered), with the structure and the topology that wrote it. Collective."""
   import orbax.checkpoint as ocp
 
-  leaves = {str(i): leaf for i, leaf in enumerate(jax.tree.leaves(carry))}
+  # orbax refuses empty arrays (MJX states hold some: no contacts); they are rebuilt on load.
+  leaves = {str(i): leaf for i, leaf in enumerate(jax.tree.leaves(carry)) if leaf.size}
   meta = {"paths": _leaf_paths(carry), "chunks": chunks, **_topology()}
   manager = _manager(out_dir)
   manager.save(
@@ -478,13 +479,18 @@ def load_sharded_checkpoint(
   abstract = {
     str(i): jax.ShapeDtypeStruct(leaf.shape, leaf.dtype, sharding=sharding)
     for i, leaf in enumerate(leaves)
+    if np.prod(leaf.shape)
   }
   restored = manager.restore(
     steps[-1], args=ocp.args.Composite(leaves=ocp.args.StandardRestore(abstract))
   )["leaves"]
-  return jax.tree.unflatten(treedef, [restored[str(i)] for i in range(len(leaves))]), int(
-    meta["chunks"]
-  )
+
+  def empty(leaf):
+    zeros = np.zeros(leaf.shape, leaf.dtype)
+    return jax.make_array_from_callback(leaf.shape, sharding, lambda index: zeros[index])
+
+  carry = [restored[str(i)] if str(i) in abstract else empty(leaf) for i, leaf in enumerate(leaves)]
+  return jax.tree.unflatten(treedef, carry), int(meta["chunks"])
 
 
 def _restore(out_dir: Path, family: Family, template: Any, sharding: NamedSharding):

@@ -20,7 +20,9 @@ Tasks (PyBullet originals -> Brax analogues):
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import functools
 from typing import Any
 
 import jax
@@ -507,8 +509,28 @@ def make_env(
   if int(episode_length) != episode_length or episode_length < 1:
     raise ValueError(f"episode_length must be a positive integer, got {episode_length}")
   compat.check_physics()
-  if spec.env in REBUILT_ENVS:
-    brax_env = REBUILT_ENVS[spec.env](backend=backend)
-  else:
-    brax_env = brax_envs.get_environment(spec.env, backend=backend)
+  with _mjx_models_on_a_local_device():
+    if spec.env in REBUILT_ENVS:
+      brax_env = REBUILT_ENVS[spec.env](backend=backend)
+    else:
+      brax_env = brax_envs.get_environment(spec.env, backend=backend)
   return EpisodicEnv(task, backend, int(episode_length), brax_env)
+
+
+@contextlib.contextmanager
+def _mjx_models_on_a_local_device():
+  """Brax builds MJX's model with `mjx.put_model(mj)`, which places it on `jax.devices()[0]`:
+  with several processes (`jax.distributed`) that is process 0's device, which the others
+  cannot read, and their programs could not close over it. While an environment is built,
+  the model goes to this process's first device instead (one process: the same device)."""
+  if jax.process_count() == 1:
+    yield
+    return
+  from mujoco import mjx
+
+  put_model = mjx.put_model
+  mjx.put_model = functools.partial(put_model, device=jax.local_devices()[0])
+  try:
+    yield
+  finally:
+    mjx.put_model = put_model

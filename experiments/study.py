@@ -134,7 +134,7 @@ def run_study(
   outcome = engine.run(
     family, config.agent_inputs(), out_dir, write, progress=progress, max_chunks=max_chunks
   )
-  outcome.pop("timing", None)
   if outcome["finished"]:
+    engine.record_timing(out_dir, outcome.pop("timing"))  # this stretch's compile, wall, rate
     outcome["scores"] = np.asarray(outcome["scores"])
   return outcome
