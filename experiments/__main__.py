@@ -315,7 +315,9 @@ def main(argv: list[str] | None = None) -> int:
     # The study runs in a child, which JAX's runtime may abort when a peer is lost.
     out = getattr(args, "out", None)
     argv = sys.argv[1:] if argv is None else list(argv)
-    return distributed.supervise(argv, out and str(out), args.heartbeat_timeout)
+    return distributed.supervise(
+      argv, out and str(out), args.heartbeat_timeout, distributed.other_of_two(args)
+    )
   try:
     # Several processes: joined before JAX starts its backends; all but process 0 print
     # nothing but errors (their stdout is dropped, the engine prints only in process 0).

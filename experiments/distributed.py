@@ -34,6 +34,10 @@ import threading
 CHILD_ENV = "TSOFT_JAX_DISTRIBUTED_CHILD"  # set in the supervised child
 _FATAL = "the JAX distributed service detected fatal errors"
 _LOST = re.compile(r"Task (\d+) heartbeat timeout")
+# What a process's end says when another process was lost: the runtime's abort, or a failed
+# collective (gloo's socket to the lost peer closed, the coordinator unreachable).
+_PEER_LOST = (_FATAL, "heartbeat timeout", "Gloo", "gloo", "Connection closed by peer",
+              "UNAVAILABLE", "DEADLINE_EXCEEDED")  # fmt: skip
 
 HEARTBEAT_S = 30  # default: a lost process ends the others' wait after this many seconds
 INITIALIZATION_S = 120  # how long a process waits for the others to start
@@ -94,13 +98,20 @@ def requested(args: argparse.Namespace) -> bool:
   return args.distributed != "off" or args.coordinator is not None
 
 
-def supervise(argv: list[str], out_dir: str | None = None, heartbeat_s: int = HEARTBEAT_S) -> int:
+def supervise(
+  argv: list[str],
+  out_dir: str | None = None,
+  heartbeat_s: int = HEARTBEAT_S,
+  peer: int | None = None,
+) -> int:
   """Runs `python -m experiments *argv` as a child process and returns its exit status.
 
-  The child's output passes through unchanged, until JAX's runtime aborts it because
-  another process stopped answering: then its stack trace is dropped for one line naming
-  the lost process, and the status is 1. SIGTERM is passed on to the child; Ctrl-C reaches
-  it from the terminal (the parent waits for it to save and exit).
+  The child's output passes through unchanged, except when it ends because another process
+  was lost: JAX's runtime aborts it (the heartbeat timed out) or a collective fails under it
+  (gloo's connection closed). Then its stack trace or traceback is dropped for one line
+  naming the lost process (from the runtime's message, or `peer`: the other one of two),
+  and the status is 1. SIGTERM is passed on to the child; Ctrl-C reaches it from the
+  terminal (the parent waits for it to save and exit).
   """
   env = dict(os.environ, **{CHILD_ENV: "1"})
   child = subprocess.Popen(
@@ -114,14 +125,12 @@ def supervise(argv: list[str], out_dir: str | None = None, heartbeat_s: int = HE
     signal.SIGTERM: signal.signal(signal.SIGTERM, lambda n, f: child.send_signal(n)),
     signal.SIGINT: signal.signal(signal.SIGINT, signal.SIG_IGN),
   }
-  lost, fatal = None, False
+  held: list[str] = []  # a traceback or fatal log, held back until the child's end says why
   try:
     for line in child.stderr:
-      found = _LOST.search(line)
-      if found and lost is None:
-        lost = int(found.group(1))
-      fatal = fatal or _FATAL in line
-      if not fatal:
+      if held or line.startswith("Traceback (most recent call last)") or _FATAL in line:
+        held.append(line)
+      else:
         sys.stderr.write(line)
         sys.stderr.flush()
     status = child.wait()
@@ -129,16 +138,20 @@ def supervise(argv: list[str], out_dir: str | None = None, heartbeat_s: int = HE
   finally:
     for number, handler in previous.items():
       signal.signal(number, handler)
-  if fatal or lost is not None:
+  text = "".join(held)
+  if status != 0 and any(marker in text for marker in _PEER_LOST):
+    found = _LOST.search(text)
+    lost = int(found.group(1)) if found else peer
     who = f"process {lost}" if lost is not None else "another process"
     where = f" in {out_dir}" if out_dir else ""
     print(
-      f"error: {who} of the study stopped answering (no heartbeat for {heartbeat_s} s), so"
-      f" this process stopped too; the last complete checkpoint{where} is kept: start every"
-      " process again with the same command to resume",
+      f"error: {who} of the study stopped answering (lost, or no heartbeat for {heartbeat_s}"
+      f" s), so this process stopped too; the last complete checkpoint{where} is kept: start"
+      " every process again with the same command to resume",
       file=sys.stderr,
     )
     return 1
+  sys.stderr.write(text)
   return status if status >= 0 else 128 - status
 
 
@@ -156,3 +169,11 @@ def silence_stdout() -> None:
   devnull = os.open(os.devnull, os.O_WRONLY)
   os.dup2(devnull, 1)
   os.close(devnull)
+
+
+def other_of_two(args: argparse.Namespace) -> int | None:
+  """With two processes given on the command line, the other one's id (the lost one, if
+  this one ends because a peer was lost); else None."""
+  if args.num_processes == 2 and args.process_id in (0, 1):
+    return 1 - args.process_id
+  return None

@@ -182,6 +182,15 @@ def host_view(tree: Any) -> Any:
   return jax.tree.map(np.asarray, multihost_utils.process_allgather(tree, tiled=True))
 
 
+def _wait_for_every_process(name: str, timeout_s: int = 3600) -> None:
+  """A barrier on the coordinator, not a collective: gloo gives its first collective 30 s
+  for every process to arrive, and a process whose programs come from the compilation
+  cache is minutes ahead of one that compiles them."""
+  from jax._src import distributed as jax_distributed  # the runtime's client: no public API
+
+  jax_distributed.global_state.client.wait_at_barrier(f"tsoft_jax_{name}", timeout_s * 1000)
+
+
 def place_inputs(inputs: Any, sharding: NamedSharding) -> Any:
   """The agents' inputs (host arrays, agents on axis 0) on the devices of `sharding`; with
   several processes each process places only its own agents' rows."""
@@ -646,6 +655,8 @@ def run(
       f" ({n_agents} agents on {devices} device{'s' if devices > 1 else ''}{processes})",
       file=sys.stderr,
     )
+  if jax.process_count() > 1:
+    _wait_for_every_process("compiled")
   placed = place_inputs(inputs, program.sharding)
   carry = program.init(placed)
   chunks = 0

@@ -536,7 +536,9 @@ def main(argv: list[str] | None = None) -> int:
   if distributed.requested(args) and os.environ.get(distributed.CHILD_ENV) != "1":
     # The study runs in a child, which JAX's runtime may abort when a peer is lost.
     rest = sys.argv[2:] if argv is None else list(argv)
-    return distributed.supervise(["offpolicy", *rest], str(args.out), args.heartbeat_timeout)
+    return distributed.supervise(
+      ["offpolicy", *rest], str(args.out), args.heartbeat_timeout, distributed.other_of_two(args)
+    )
   try:
     if distributed.initialize(args) and not distributed.is_primary():
       distributed.silence_stdout()

@@ -49,6 +49,21 @@ def pytest_configure(config):
     raise pytest.UsageError(str(error)) from None
 
 
+# The files that take longest (`--durations`, 2026-12-20), in that order, before the rest:
+# with `--dist loadfile` a long file that a worker starts last keeps it busy after the other
+# worker has run out of files (the first CI with test_distributed.py: 4 minutes of that).
+SLOW_FIRST = (
+  "test_distributed.py", "test_study.py", "test_train.py", "test_pybullet_fidelity.py",
+  "test_reference_run.py", "test_rejax.py", "test_offpolicy.py", "test_envs.py", "test_wheel.py",
+)  # fmt: skip
+
+
+def pytest_collection_modifyitems(config, items):
+  """The slow files first (`SLOW_FIRST`); the order within a file is kept."""
+  rank = {name: i for i, name in enumerate(SLOW_FIRST)}
+  items.sort(key=lambda item: rank.get(item.path.name, len(SLOW_FIRST)))
+
+
 def pytest_xdist_auto_num_workers(config):
   """`-n auto` (pyproject's addopts): one worker per core, at most four.
 

@@ -59,22 +59,14 @@ def one_process(tmp_path_factory) -> Path:
   return out
 
 
-def test_two_processes_write_one_process_csvs_byte_for_byte(one_process, tmp_path):
+def test_two_processes_killed_and_resumed_write_one_process_csvs_byte_for_byte(
+  one_process, tmp_path
+):
+  """Two processes of one device each; process 1 is killed (SIGKILL, its whole process
+  group: a lost node) after the first complete checkpoint. Process 0 ends in one line, and
+  the same two commands resume the study to the CSVs of one process with two devices, byte
+  for byte (the per-device programs are the same). One test for both: each launch compiles."""
   out = tmp_path / "two"
-  first, second = (_finish(p) for p in _two_processes(out))
-  assert first[0] == 0, first[2][-3000:]
-  assert second[0] == 0, second[2][-3000:]
-  for name in CSVS:
-    assert (out / name).read_bytes() == (one_process / name).read_bytes(), name
-  assert json.loads((out / "config.json").read_text())["processes"] == 2
-  assert first[1].startswith("results: ") and f"{out}/summary.md" in first[1]  # no gloo line
-  assert second[1] == ""  # process 1 prints nothing
-  assert "Traceback" not in second[2]
-  assert sorted(p.name for p in (out / "checkpoint.orbax").iterdir()) == ["10", "9"]
-
-
-def test_a_killed_process_ends_the_study_in_one_line_and_it_resumes(one_process, tmp_path):
-  out = tmp_path / "killed"
   first, second = _two_processes(out)
   steps = out / "checkpoint.orbax"
   deadline = time.time() + 240
@@ -89,14 +81,20 @@ def test_a_killed_process_ends_the_study_in_one_line_and_it_resumes(one_process,
   if code == 0:  # process 0 had finished before the kill: nothing to test
     pytest.skip("the study finished before its second process was killed")
   assert code == 1, err[-3000:]
-  lines = [line for line in err.splitlines() if line.strip() and "Gloo" not in line]
+  lines = [line for line in err.splitlines() if line.strip()]
+  # Process 1 is named: by the runtime's heartbeat message, or as the other of two processes
+  # when a collective failed first (gloo's connection closed).
   assert lines[-1].startswith("error: process 1 of the study stopped answering"), lines[-5:]
   assert "start every process again with the same command to resume" in lines[-1]
   assert "Check failure stack trace" not in err and waited < 60
   _finish(second)
   # The same command on both processes resumes from the last complete checkpoint.
-  again = [_finish(p) for p in _two_processes(out)]
-  assert [a[0] for a in again] == [0, 0], again[0][2][-3000:]
+  (code0, out0, err0), (code1, out1, err1) = (_finish(p) for p in _two_processes(out))
+  assert (code0, code1) == (0, 0), (err0 + err1)[-3000:]
   for name in CSVS:
     assert (out / name).read_bytes() == (one_process / name).read_bytes(), name
-  assert json.loads((out / "config.json").read_text())["earlier_runs"]
+  written = json.loads((out / "config.json").read_text())
+  assert written["processes"] == 2 and written["earlier_runs"]
+  assert out0.startswith("results: ") and f"{out}/summary.md" in out0  # no gloo line
+  assert out1 == "" and "Traceback" not in err1  # process 1 prints nothing
+  assert sorted(p.name for p in steps.iterdir()) == ["10", "9"]  # the latest two chunks
