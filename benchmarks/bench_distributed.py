@@ -6,8 +6,10 @@ Both run `python -m experiments run` (the paper's four methods x seeds, the CLI'
 otherwise) from fresh output folders, one after the other, and each records its own timing in
 config.json (compile, wall, agent-steps/s over the chunks, compile excluded). The table gives
 the agent-steps/s of each and their ratio, and the extra time per chunk of the two-process run:
-what its cross-process traffic (the step's "did any episode end", the counters gathered after
-each chunk, the per-process checkpoint) costs beyond the one-process run. The CSVs of the two
+what its cross-process traffic costs beyond the one-process run. A second table splits each
+run's chunk into its parts (the engine's timing): running the chunk's program (on two
+processes: with the step's "did any episode end" through gloo), writing the checkpoint (on two
+processes: each its own shard, orbax) and gathering the progress counters. The CSVs of the two
 runs are compared byte for byte.
 """
 
@@ -90,6 +92,12 @@ def main() -> None:
   ratio = b["agent_steps_per_s"] / a["agent_steps_per_s"]
   print(f"| 2 processes x 1 device | {b['compile_s']} | {b['agent_steps_per_s']:,} | {ratio:.2f} |")
   print(f"extra time per chunk on two processes: {(loop_b - loop_a) / chunks * 1000:.0f} ms")
+  print()
+  print("| per chunk (ms) | running the chunk | writing the checkpoint | gathering the counters |")
+  print("|---|---:|---:|---:|")
+  for name, t in (("1 process x 2 devices", a), ("2 processes x 1 device", b)):
+    parts = [t[k] / t["chunks"] * 1000 for k in ("chunks_s", "checkpoints_s", "progress_s")]
+    print(f"| {name} | " + " | ".join(f"{x:,.0f}" for x in parts) + " |")
   print(f"CSVs byte for byte the same: {same}")
 
 

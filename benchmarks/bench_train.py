@@ -16,6 +16,8 @@ and where one step's time goes (each part alone, one device).
   python -m benchmarks.bench_train [--task ant] [--seeds 10] [--steps 200] [--cpu-devices N]
   python -m benchmarks.bench_train --scaling 8,40,160,640   # cost against the agent count
   python -m benchmarks.bench_train --grid                   # the paper's full grid, per task
+  python -m benchmarks.bench_train --partitions             # per-device programs against one
+                                                            # partitioned program
   python -m benchmarks.bench_train --packed-state           # learning passes: pytree vs packed
   python -m benchmarks.bench_train --gamma --seeds 4        # the policy's chi-square draw:
                                                             # standard_gamma vs jax.random.gamma
@@ -60,7 +62,7 @@ import numpy as np  # noqa: E402
 from benchmarks.bench_update import timed, timed_chunk  # noqa: E402
 from experiments.compat import exit_if_unsupported  # noqa: E402
 from experiments.config import TASK_EPISODES, StudyConfig, TaskConfig  # noqa: E402
-from experiments.engine import agent_sharding  # noqa: E402
+from experiments.engine import agent_sharding, per_device  # noqa: E402
 from experiments.study import resolved  # noqa: E402
 from experiments.train import make_train  # noqa: E402
 
@@ -101,17 +103,25 @@ def physics_rate(env, n_envs: int, steps: int, sharding, reset_every_step: bool 
   return n_envs * steps / float(np.median(times))
 
 
-def time_training(config: StudyConfig, steps: int, devices=None, reps: int = 3) -> dict:
-  """Compiles one chunk of `steps` env steps and times it; agents sharded over `devices`."""
+def time_training(
+  config: StudyConfig, steps: int, devices=None, reps: int = 3, per_device_program: bool = True
+) -> dict:
+  """Compiles one chunk of `steps` env steps and times it; agents sharded over `devices`.
+
+  `per_device_program`: each device runs its own agents' program, as studies do
+  (`engine.per_device`); False partitions the whole program instead (plain `jit` with
+  shardings, the engine before 2026-12-20)."""
   config = resolved(dataclasses.replace(config, chunk_steps=steps))
   trainer = make_train(config)
   n_agents = len(config.grid)
   sharding = agent_sharding(n_agents, devices)
   seeds, specs = jax.device_put(config.agent_inputs(), sharding)
   kw = {"in_shardings": sharding, "out_shardings": sharding}
-  carry = jax.jit(trainer.init, **kw)(seeds, specs)
+  local = (lambda f: per_device(f, sharding, 2)) if per_device_program else (lambda f: f)
+  carry = jax.jit(local(trainer.init), **kw)(seeds, specs)
   start = time.perf_counter()
-  compiled = jax.jit(trainer.run_chunk, donate_argnums=0, **kw).lower(carry, specs).compile()
+  compiled = jax.jit(local(trainer.run_chunk), donate_argnums=0, **kw)
+  compiled = compiled.lower(carry, specs).compile()
   compile_s = time.perf_counter() - start
   seconds, carry = timed_chunk(compiled, carry, specs, reps)
   memory = compiled.memory_analysis()
@@ -360,6 +370,21 @@ def main_report(args) -> None:
     print_profile(one_device["compiled"], one_device["carry"], one_device["specs"], args.steps)
 
 
+def main_partitions(args) -> None:
+  """The agents over every device: each device its own agents' program (`engine.per_device`,
+  what studies run) against XLA partitioning the whole program, in one process."""
+  config = study(args.task, args.backend, args.seeds)
+  print(header())
+  print("| program | devices | compile (s) | agent-steps/s | ratio |\n|---|---:|---:|---:|---:|")
+  rows = [("one device", time_training(config, args.steps, devices=jax.devices()[:1]))]
+  rows.append(("partitioned (before)", time_training(config, args.steps, per_device_program=False)))
+  rows.append(("per device (now)", time_training(config, args.steps)))
+  base = rows[1][1]["rate"]
+  for name, row in rows:
+    print(f"| {name} | {row['devices']} | {row['compile_s']:.1f} | {row['rate']:,.0f} |"
+          f" {row['rate'] / base:.2f} |")  # fmt: skip
+
+
 def main_scaling(args) -> None:
   """Agent-steps/s and memory against the number of agents (methods x seeds)."""
   counts = [int(c) for c in args.scaling.split(",")]
@@ -519,6 +544,10 @@ def main() -> None:
   parser.add_argument("--replot", default=None, help="redraw --plot from a --scaling CSV")
   parser.add_argument("--grid", action="store_true", help="time the four tasks at 40 agents")
   parser.add_argument(
+    "--partitions", action="store_true",
+    help="each device its own agents' program against one partitioned program",
+  )  # fmt: skip
+  parser.add_argument(
     "--packed-state",
     action="store_true",
     help="the learning passes over pytree leaves against a packed buffer",
@@ -542,6 +571,8 @@ def main() -> None:
     main_scaling(args)
   elif args.grid:
     main_grid(args)
+  elif args.partitions:
+    main_partitions(args)
   elif args.packed_state:
     main_packed_state(args)
   elif args.gamma:

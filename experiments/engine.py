@@ -6,7 +6,8 @@ axis (init, one chunk of steps, an evaluation) and a few host-side hooks (its pr
 counts, how its results are written, what its checkpoint keeps). `run(family, out_dir)`
 gives every family the same things:
 
-- the functions compiled once, the agents sharded over the devices (`agent_sharding`);
+- the functions compiled once, the agents sharded over the devices (`agent_sharding`), each
+  device running its own agents' program (`per_device`);
 - a progress line after each chunk with agent-steps/s and the time remaining;
 - an atomic checkpoint of the whole carry after each chunk, and a resume from it that ends
   with the results of an uninterrupted run (Ctrl-C and `kill -9` leave it usable);
@@ -15,9 +16,10 @@ gives every family the same things:
 
 Several processes (`jax.distributed`, `experiments.distributed`): the agents are sharded
 over the global mesh of every process's devices, each process places only its own agents'
-inputs, the host reads per chunk only the few per-agent counters `Family.progress` names
-(gathered to every process, so all of them decide together when the study ends), each
-process saves and restores its own agents' shard (orbax-checkpoint), and process 0 alone
+inputs and no step exchanges anything between processes (`per_device`), the host reads per
+chunk only the few per-agent counters `Family.progress` names (gathered to every process,
+so all of them decide together when the study ends), each process saves and restores its
+own agents' shard (orbax-checkpoint), and process 0 alone
 writes config.json, the results and the progress line.
 
 The engine knows nothing of any agent: a new family is a new `Family`, a new rule for all
@@ -142,11 +144,11 @@ def agent_sharding(n_agents: int, devices: Sequence[jax.Device] | None = None) -
 
   Every array of a study (the inputs, the carry, the scores) has the agents on its leading
   axis, so one `NamedSharding` serves as the `in_shardings` and `out_shardings` of `init`,
-  `run_chunk` and `evaluate`. The agents are independent: the only cross-device values are
-  what a family's step itself reduces over agents (the actor-critic's "did any episode
-  end", `EpisodicEnv.step_many`). The numbers are one device's to float rounding per step
-  (the partitioned kernels round a few operations differently, which over a long run grows
-  into another sample of the same study: compare runs made on the same number of devices).
+  `run_chunk` and `evaluate`. The agents are independent, and each device runs its own
+  (`per_device`). The numbers are one device's to float rounding per step (a device's
+  batch of agents is smaller, and XLA vectorises a few operations differently, which over a
+  long run grows into another sample of the same study: compare runs made on the same
+  number of devices).
   The agents are split over the largest number of the devices that divides their count. On
   a CPU, more than one device needs `XLA_FLAGS=--xla_force_host_platform_device_count=N`
   before JAX starts (the CLI sets it to the number of cores).
@@ -358,7 +360,7 @@ def _provenance_of(written: dict) -> list[dict]:
 
 
 def record_timing(out_dir: Path, timing: dict) -> None:
-  """Adds this stretch's timing (compile, wall, agent-steps/s) to config.json (process 0)."""
+  """Adds this stretch's timing (`run`'s "timing") to config.json (process 0)."""
   if not is_primary():
     return
   path = out_dir / CONFIG_FILE
@@ -587,8 +589,33 @@ class Progress:
 # --- the loop ---------------------------------------------------------------------------
 
 
+def per_device(f: Callable, sharding: NamedSharding, n_args: int) -> Callable:
+  """`f` run by each device on its own agents (`jax.shard_map` over the agent axis).
+
+  The agents are independent, so a device needs no other device's values: a reduction over
+  agents in a family's step (the actor-critic's "did any episode end", which decides whether
+  the step computes fresh initial states) is taken over the device's own agents. Its outcome
+  is selected per agent, so which devices compute fresh states changes no number. The
+  program has no collective: on several processes no step waits for another (two processes
+  on this 2-core machine: 4.2x the agent-steps/s of one partitioned program with gloo's
+  all-reduce in every step, benchmarks/RESULTS.md), and two processes of one device give
+  the bytes of one process with two (tests/test_distributed.py). Against XLA partitioning
+  the whole program (the engine before 2026-12-20) the numbers on several devices are
+  another float-rounding sample on MJX (bit for bit the same on the generalized backend's
+  tiny study, and on one device always). Every argument and output has the agents on
+  axis 0.
+  """
+  spec = sharding.spec
+  # check_vma=False: the family's functions are written for one device's batch of agents
+  # (a lax.cond on that batch's values), which shard_map's replication check cannot see.
+  return jax.shard_map(
+    f, mesh=sharding.mesh, in_specs=(spec,) * n_args, out_specs=spec, check_vma=False
+  )
+
+
 class Compiled(NamedTuple):
   sharding: NamedSharding
+  carry: Any  # its shapes (`jax.ShapeDtypeStruct` leaves)
   init: Any
   run_chunk: Any
   evaluate: Any
@@ -612,11 +639,14 @@ def compiled_program(family: Family, treedef: Any, shapes: tuple) -> Compiled:
     [jax.ShapeDtypeStruct(shape, np.dtype(dtype), sharding=sharding) for shape, dtype in shapes]
   )
   jit = functools.partial(jax.jit, in_shardings=sharding, out_shardings=sharding)
-  init = jit(family.init).lower(placed).compile()
-  carry = jax.eval_shape(family.init, placed)
-  run_chunk = jit(family.run_chunk, donate_argnums=0).lower(carry, placed).compile()
-  evaluate = jit(family.evaluate).lower(carry, placed).compile()
-  return Compiled(sharding, init, run_chunk, evaluate)
+  lowered = jit(per_device(family.init, sharding, 1)).lower(placed)
+  # The carry's shapes from this trace: a family's carry may hold static objects (rejax's
+  # optimisers) that another trace of `init` would build anew, and jit compares them.
+  init, carry = lowered.compile(), lowered.out_info
+  run_chunk = jit(per_device(family.run_chunk, sharding, 2), donate_argnums=0)
+  run_chunk = run_chunk.lower(carry, placed).compile()
+  evaluate = jit(per_device(family.evaluate, sharding, 2)).lower(carry, placed).compile()
+  return Compiled(sharding, carry, init, run_chunk, evaluate)
 
 
 def run(
@@ -639,7 +669,9 @@ def run(
   call (tests of resume), leaving the study resumable, unwritten.
 
   Returns a dict with "finished", "out_dir", and when finished "scores" (the evaluation)
-  and "timing" (compile, wall and agent-steps/s of this call).
+  and "timing": this call's compile, wall and agent-steps/s, the chunks it ran, and the
+  seconds its loop spent running chunks, writing checkpoints and bringing the progress
+  counters to the host (`chunks_s`, `checkpoints_s`, `progress_s`).
   """
   out_dir = Path(out_dir)
   start = time.perf_counter()
@@ -661,21 +693,27 @@ def run(
   carry = program.init(placed)
   chunks = 0
   if has_checkpoint(out_dir):
-    template = jax.eval_shape(family.init, placed)
-    carry, chunks = _restore(out_dir, family, template, program.sharding)
+    carry, chunks = _restore(out_dir, family, program.carry, program.sharding)
   counts = family.counts(host_view(family.progress(carry)))
   bar = Progress(enabled=progress, unit=family.unit)
   first, calls = counts, 0
+  spent = {"chunks_s": 0.0, "checkpoints_s": 0.0, "progress_s": 0.0}  # where the loop's time goes
   looped = time.perf_counter()
   try:
     while not counts.finished and chunks < family.max_chunks:
       if max_chunks is not None and calls >= max_chunks:
         break
-      carry = program.run_chunk(carry, placed)
+      tick = time.perf_counter()
+      carry = jax.block_until_ready(program.run_chunk(carry, placed))
       calls += 1
+      tock = time.perf_counter()
       _save(out_dir, family, carry, chunks + 1)
       chunks += 1  # after the save: an interruption names the checkpoint on disk
+      saved = time.perf_counter()
       counts = family.counts(host_view(family.progress(carry)))
+      spent["chunks_s"] += tock - tick
+      spent["checkpoints_s"] += saved - tock
+      spent["progress_s"] += time.perf_counter() - saved
       bar.update(
         counts.share, counts.items, counts.steps, first.share, first.steps,
         counts.slowest, first.slowest,
@@ -699,6 +737,8 @@ def run(
     "compile_s": round(compile_s, 1),
     "wall_s": round(time.perf_counter() - start, 1),
     "agent_steps_per_s": round((counts.steps - first.steps) / loop_s) if loop_s > 0 else None,
+    "chunks": calls,
+    **{name: round(seconds, 2) for name, seconds in spent.items()},
   }
   if is_primary():
     write_results(out_dir, outputs, scores)

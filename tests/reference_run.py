@@ -48,20 +48,22 @@ def per_agent_abs_sum(tree) -> np.ndarray:
 
 
 def run(sharded: bool = False, rule: str = "mdrl") -> dict:
-  """The run's numbers; `sharded` places the agents with `agent_sharding` (all devices)."""
+  """The run's numbers; `sharded` places the agents with `agent_sharding` (all devices) and
+  runs each device's agents on it (`engine.per_device`), as studies do."""
   config = reference_config(rule)
   trainer = make_train(config)
   seeds, specs = config.agent_inputs()
   init, run_chunk = jax.jit(trainer.init), jax.jit(trainer.run_chunk)
   devices = 1
-  if sharded:
-    from experiments.engine import agent_sharding
+  if sharded:  # as the study engine compiles it: each device its own agents
+    from experiments.engine import agent_sharding, per_device
 
     sharding = agent_sharding(len(config.grid))
     devices = len(sharding.mesh.devices.flat)
     seeds, specs = jax.device_put((seeds, specs), sharding)
     kw = {"in_shardings": sharding, "out_shardings": sharding}
-    init, run_chunk = jax.jit(trainer.init, **kw), jax.jit(trainer.run_chunk, **kw)
+    init = jax.jit(per_device(trainer.init, sharding, 2), **kw)
+    run_chunk = jax.jit(per_device(trainer.run_chunk, sharding, 2), **kw)
   carry = run_chunk(init(seeds, specs), specs)
   return {
     "devices": devices,
