@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 
@@ -311,18 +310,11 @@ def main(argv: list[str] | None = None) -> int:
 
   from experiments import compat, distributed, noise
 
-  if distributed.requested(args) and os.environ.get(distributed.CHILD_ENV) != "1":
-    # The study runs in a child, which JAX's runtime may abort when a peer is lost.
-    out = getattr(args, "out", None)
-    argv = sys.argv[1:] if argv is None else list(argv)
-    return distributed.supervise(
-      argv, out and str(out), args.heartbeat_timeout, distributed.other_of_two(args)
-    )
   try:
-    # Several processes: joined before JAX starts its backends; all but process 0 print
-    # nothing but errors (their stdout is dropped, the engine prints only in process 0).
-    if distributed.initialize(args) and not distributed.is_primary():
-      distributed.silence_stdout()
+    # Several processes: a supervised child, joined before JAX starts its backends; all but
+    # process 0 print nothing but errors (the engine prints only in process 0).
+    if (status := distributed.start(args, sys.argv[1:] if argv is None else argv)) is not None:
+      return status
     noise.silence()  # the known third-party messages a user cannot act on (experiments/noise.py)
     # One line, not a traceback from deep inside Brax, when MuJoCo and Brax do not fit.
     compat.check_physics()

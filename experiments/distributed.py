@@ -177,3 +177,21 @@ def other_of_two(args: argparse.Namespace) -> int | None:
   if args.num_processes == 2 and args.process_id in (0, 1):
     return 1 - args.process_id
   return None
+
+
+def start(args: argparse.Namespace, child_argv: list[str]) -> int | None:
+  """What a training command does first, under `add_arguments`' flags.
+
+  Several processes requested and this is the command itself: runs the study in a
+  supervised child (`child_argv`: the command line after `python -m experiments`) and
+  returns its exit status. Otherwise (one process, or the child): joins the runtime when
+  requested, drops the stdout of every process but 0, and returns None: go on with the
+  study. Raises ValueError for an incomplete topology.
+  """
+  if requested(args) and os.environ.get(CHILD_ENV) != "1":
+    # The study runs in a child, which JAX's runtime may abort when a peer is lost.
+    out = getattr(args, "out", None)
+    return supervise(child_argv, out and str(out), args.heartbeat_timeout, other_of_two(args))
+  if initialize(args) and not is_primary():
+    silence_stdout()
+  return None

@@ -529,19 +529,12 @@ def main(argv: list[str] | None = None) -> int:
       print(f"error: {error}", file=sys.stderr)
       return 2
     return 0
-  import os
-
   from experiments import distributed, noise
 
-  if distributed.requested(args) and os.environ.get(distributed.CHILD_ENV) != "1":
-    # The study runs in a child, which JAX's runtime may abort when a peer is lost.
-    rest = sys.argv[2:] if argv is None else list(argv)
-    return distributed.supervise(
-      ["offpolicy", *rest], str(args.out), args.heartbeat_timeout, distributed.other_of_two(args)
-    )
   try:
-    if distributed.initialize(args) and not distributed.is_primary():
-      distributed.silence_stdout()
+    rest = sys.argv[2:] if argv is None else list(argv)
+    if (status := distributed.start(args, ["offpolicy", *rest])) is not None:
+      return status
   except ValueError as error:
     print(f"error: {error}", file=sys.stderr)
     return 2

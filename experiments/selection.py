@@ -181,16 +181,31 @@ def main(argv: list[str] | None = None) -> int:
   )
   run.add_argument("--max-steps", default=None)
   run.add_argument("--seeds", default="10")
+  run.add_argument("--quiet", action="store_true", help="no progress line")
+  run.add_argument("--cpu-devices", type=int, default=None,
+                   help="XLA CPU devices in this process (default: one per core; read before"
+                   " JAX starts, so only from the command line)")  # fmt: skip
+  from experiments import distributed
+
+  distributed.add_arguments(run)
   report = sub.add_parser("report", help="selection.md and selection.png of a finished study")
   report.add_argument("dir", type=Path)
   args = parser.parse_args(argv)
   if args.command == "report":
     print(write_report(args.dir))
     return 0
+  try:
+    rest = sys.argv[2:] if argv is None else list(argv)
+    if (status := distributed.start(args, ["selection", *rest])) is not None:
+      return status
+  except ValueError as error:
+    print(f"error: {error}", file=sys.stderr)
+    return 2
   status = run_selection(
-    args.out, int(args.episodes), _optional_int(args.max_steps), int(args.seeds)
-  )
-  if status == 0:
+    args.out, int(args.episodes), _optional_int(args.max_steps), int(args.seeds),
+    progress=not args.quiet,
+  )  # fmt: skip
+  if status == 0 and distributed.is_primary():
     print(write_report(args.out))
   return status
 
@@ -201,14 +216,16 @@ def selection_study(episodes: int, max_steps: int | None, seeds: int) -> StudyCo
   return StudyConfig(task=task, methods=selection_methods(), seeds=seeds)
 
 
-def run_selection(out: Path, episodes: int, max_steps: int | None, seeds: int) -> int:
+def run_selection(
+  out: Path, episodes: int, max_steps: int | None, seeds: int, progress: bool = True
+) -> int:
   """Runs (or resumes) the selection study into `out`, as `python -m experiments run` runs
   a study (progress, checkpoints, config.json). Returns the exit status."""
   from experiments import compat, noise, study
 
   noise.silence()  # the known third-party messages a user cannot act on (experiments/noise.py)
   compat.check_physics()
-  study.run_study(selection_study(episodes, max_steps, seeds), out)
+  study.run_study(selection_study(episodes, max_steps, seeds), out, progress=progress)
   return 0
 
 

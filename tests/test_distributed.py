@@ -98,3 +98,17 @@ def test_two_processes_killed_and_resumed_write_one_process_csvs_byte_for_byte(
   assert out0.startswith("results: ") and f"{out}/summary.md" in out0  # no gloo line
   assert out1 == "" and "Traceback" not in err1  # process 1 prints nothing
   assert sorted(p.name for p in steps.iterdir()) == ["10", "9"]  # the latest two chunks
+
+
+@pytest.mark.parametrize("command", ["run", "reproduce", "offpolicy", "selection"])
+def test_every_command_that_trains_takes_the_topology(command, capsys):
+  from experiments import __main__ as cli
+
+  argv = [command, "run", "--help"] if command in ("offpolicy", "selection") else [command, "-h"]
+  with pytest.raises(SystemExit) as exited:
+    cli.main(argv)
+  assert exited.value.code == 0
+  shown = capsys.readouterr().out
+  for flag in ("--coordinator", "--num-processes", "--process-id", "--distributed",
+               "--cpu-devices", "--heartbeat-timeout"):  # fmt: skip
+    assert flag in shown, (command, flag)
