@@ -139,7 +139,9 @@ def test_the_run_command_is_one_cartpole_study_of_the_17_conditions(tmp_path, mo
   from experiments import study
 
   seen = {}
-  monkeypatch.setattr(study, "run_study", lambda config, out: seen.update(config=config, out=out))
+  monkeypatch.setattr(
+    study, "run_study", lambda config, out, progress=True: seen.update(config=config, out=out)
+  )
   monkeypatch.setattr(selection, "write_report", lambda out: "report")
   # Through the one command line, which hands the rest of the line to selection's parser.
   assert cli.main(["selection", "run", "--out", str(tmp_path), "--max-steps", "5000"]) == 0
