@@ -186,12 +186,16 @@ def start(args: argparse.Namespace, child_argv: list[str]) -> int | None:
   supervised child (`child_argv`: the command line after `python -m experiments`) and
   returns its exit status. Otherwise (one process, or the child): joins the runtime when
   requested, drops the stdout of every process but 0, and returns None: go on with the
-  study. Raises ValueError for an incomplete topology.
+  study. An incomplete topology prints one line and returns 2.
   """
   if requested(args) and os.environ.get(CHILD_ENV) != "1":
     # The study runs in a child, which JAX's runtime may abort when a peer is lost.
     out = getattr(args, "out", None)
     return supervise(child_argv, out and str(out), args.heartbeat_timeout, other_of_two(args))
-  if initialize(args) and not is_primary():
-    silence_stdout()
+  try:
+    if initialize(args) and not is_primary():
+      silence_stdout()
+  except ValueError as error:
+    print(f"error: {error}", file=sys.stderr)
+    return 2
   return None

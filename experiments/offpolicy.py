@@ -531,13 +531,9 @@ def main(argv: list[str] | None = None) -> int:
     return 0
   from experiments import distributed, noise
 
-  try:
-    rest = sys.argv[2:] if argv is None else list(argv)
-    if (status := distributed.start(args, ["offpolicy", *rest])) is not None:
-      return status
-  except ValueError as error:
-    print(f"error: {error}", file=sys.stderr)
-    return 2
+  rest = sys.argv[2:] if argv is None else list(argv)
+  if (status := distributed.start(args, ["offpolicy", *rest])) is not None:
+    return status
   noise.silence()  # the known third-party messages a user cannot act on (experiments/noise.py)
   study = ReplayStudy(
     **{field: getattr(args, field) for field in ReplayStudy._fields if field != "eval_every"},

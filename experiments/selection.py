@@ -194,13 +194,9 @@ def main(argv: list[str] | None = None) -> int:
   if args.command == "report":
     print(write_report(args.dir))
     return 0
-  try:
-    rest = sys.argv[2:] if argv is None else list(argv)
-    if (status := distributed.start(args, ["selection", *rest])) is not None:
-      return status
-  except ValueError as error:
-    print(f"error: {error}", file=sys.stderr)
-    return 2
+  rest = sys.argv[2:] if argv is None else list(argv)
+  if (status := distributed.start(args, ["selection", *rest])) is not None:
+    return status
   status = run_selection(
     args.out, int(args.episodes), _optional_int(args.max_steps), int(args.seeds),
     progress=not args.quiet,
