@@ -135,9 +135,6 @@ def _study_args(p: argparse.ArgumentParser) -> None:
                  help="t-soft's epsilon in the ratio of eq. 8 (default: the rule's; paper 0,"
                  " mdrl 1e-8)")  # fmt: skip
   p.add_argument("--quiet", action="store_true", help="no progress bar")
-  p.add_argument("--cpu-devices", type=_positive_int, default=None,
-                 help="XLA CPU devices in this process (default: one per core; read before"
-                 " JAX starts, so only from the command line)")  # fmt: skip
   from experiments import distributed
 
   distributed.add_arguments(p)

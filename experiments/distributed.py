@@ -43,8 +43,17 @@ HEARTBEAT_S = 30  # default: a lost process ends the others' wait after this man
 INITIALIZATION_S = 120  # how long a process waits for the others to start
 
 
+def _positive_int(text: str) -> int:
+  if not text.isdigit() or int(text) < 1:
+    raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+  return int(text)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-  """The process-topology flags of every subcommand that trains."""
+  """The device and process-topology flags of every subcommand that trains."""
+  parser.add_argument("--cpu-devices", type=_positive_int, default=None,
+                      help="XLA CPU devices in this process (default: one per core; read before"
+                      " JAX starts, so only from the command line)")  # fmt: skip
   group = parser.add_argument_group("several processes (jax.distributed)")
   group.add_argument(
     "--distributed",

@@ -505,9 +505,6 @@ def main(argv: list[str] | None = None) -> int:
                  " default 2048)")  # fmt: skip
   r.add_argument("--out", type=Path, required=True)
   r.add_argument("--quiet", action="store_true", help="no progress line")
-  r.add_argument("--cpu-devices", type=int, default=None,
-                 help="XLA CPU devices in this process (default: one per core; read before"
-                 " JAX starts, so only from the command line)")  # fmt: skip
   from experiments import distributed
 
   distributed.add_arguments(r)

@@ -182,9 +182,6 @@ def main(argv: list[str] | None = None) -> int:
   run.add_argument("--max-steps", default=None)
   run.add_argument("--seeds", default="10")
   run.add_argument("--quiet", action="store_true", help="no progress line")
-  run.add_argument("--cpu-devices", type=int, default=None,
-                   help="XLA CPU devices in this process (default: one per core; read before"
-                   " JAX starts, so only from the command line)")  # fmt: skip
   from experiments import distributed
 
   distributed.add_arguments(run)
