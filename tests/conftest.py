@@ -11,9 +11,14 @@ _SESSION_CACHE: list[str] = []
 # XLA:CPU compiles with LLVM's expensive optimisation passes off in the tests. Compiling is
 # most of the suite's time and this compiles 1.5x faster (the one-device reference run:
 # 38 s against 57.5 s, compile included); its numbers are bit-for-bit the default's (every
-# field of tests/reference_run.py's 300 steps, 2026-12-20). The sharded reference run
-# (test_reference_run.py) runs in a subprocess with the CLI's flags only, as studies do.
+# field of tests/reference_run.py's 300 steps, 2026-12-20; the sharded run's too, 2026-12-21).
+# The subprocesses the tests start inherit it, beside the CLI's own flags.
 # TSOFT_TEST_XLA_DEFAULTS=1 runs the whole suite with XLA's defaults.
+# Not used, measured (2026-12-21, the whole suite): adding --xla_backend_optimization_level=0
+# and --xla_cpu_use_fusion_emitters=false compiles the reference run 2.1x faster, but its
+# programs run 3x slower, the rejax and off-policy tests (which run more than they compile)
+# took 2x to 6x longer, the suite 1,207 s against 857 s, and six exact-equality tests failed
+# (programs that rounded alike no longer do).
 TEST_XLA_FLAG = "--xla_llvm_disable_expensive_passes=true"
 
 

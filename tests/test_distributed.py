@@ -14,11 +14,12 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-# 20 episodes of 10 steps in chunks of 20 steps: 10 chunks, a checkpoint after each.
+# 20 episodes of 10 steps in chunks of 50 steps: 4 chunks, a checkpoint after each (orbax's
+# per-process checkpoint costs about a second).
 STUDY = [
   "run", "--task", "swingup", "--backend", "generalized", "--methods", "none,t-soft",
   "--seeds", "2", "--episodes", "20", "--episode-length", "10", "--hidden-layers", "1",
-  "--hidden-units", "8", "--chunk-steps", "20", "--test-episodes", "2", "--quiet",
+  "--hidden-units", "8", "--chunk-steps", "50", "--test-episodes", "2", "--quiet",
 ]  # fmt: skip
 CSVS = ("episodes.csv", "scores.csv")
 
@@ -30,8 +31,10 @@ def _free_port() -> int:
 
 
 def _start(out: Path, *extra: str) -> subprocess.Popen:
+  # The suite's XLA flags (tests/conftest.py: LLVM's expensive passes off, bit-for-bit the
+  # default's numbers, 1.5x faster compiles) and the CLI's, which it adds to them: every
+  # launch compiles, and the bytes are compared between launches under the same flags.
   env = dict(os.environ, JAX_PLATFORMS="cpu")
-  env.pop("XLA_FLAGS", None)  # the CLI's own flags, as a user's run has them
   return subprocess.Popen(
     [sys.executable, "-m", "experiments", *STUDY, "--out", str(out), *extra],
     cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -97,7 +100,7 @@ def test_two_processes_killed_and_resumed_write_one_process_csvs_byte_for_byte(
   assert written["processes"] == 2 and written["earlier_runs"]
   assert out0.startswith("results: ") and f"{out}/summary.md" in out0  # no gloo line
   assert out1 == "" and "Traceback" not in err1  # process 1 prints nothing
-  assert sorted(p.name for p in steps.iterdir()) == ["10", "9"]  # the latest two chunks
+  assert sorted(p.name for p in steps.iterdir()) == ["3", "4"]  # the latest two chunks
 
 
 @pytest.mark.parametrize("command", ["run", "reproduce", "offpolicy", "selection"])

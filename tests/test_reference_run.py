@@ -41,9 +41,10 @@ def test_one_device_matches_the_recorded_run():
 
 
 def test_agents_sharded_over_two_cpu_devices_match_the_recorded_run():
-  # The CLI's CPU flags (two devices, region-analysis copy insertion).
+  # The CLI's CPU flags (two devices, region-analysis copy insertion) added to the suite's
+  # (tests/conftest.py): with LLVM's expensive passes off this run printed the same JSON,
+  # byte for byte, as with the CLI's flags alone (2026-12-21), and compiles faster.
   env = dict(os.environ, JAX_PLATFORMS="cpu")
-  env.pop("XLA_FLAGS", None)
   apply_cpu_flags(env, cores=2)
   out = subprocess.run(
     [sys.executable, "-m", "tests.reference_run", "--sharded"],
