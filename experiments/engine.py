@@ -10,7 +10,9 @@ gives every family the same things:
   device running its own agents' program (`per_device`);
 - a progress line after each chunk with agent-steps/s and the time remaining;
 - an atomic checkpoint of the whole carry after each chunk, and a resume from it that ends
-  with the results of an uninterrupted run (Ctrl-C and `kill -9` leave it usable);
+  with the results of an uninterrupted run (Ctrl-C and `kill -9` leave it usable; SIGTERM
+  lets the running chunk end and saves it: `Preempted`, exit status 143);
+- one writer per output folder (`exclusive`: a lock file naming its holder);
 - `config.json`: the study as the family describes it, and the provenance of what ran
   (commit, versions, machine, start of each stretch, earlier stretches of a resumed study).
 
@@ -34,8 +36,11 @@ import datetime
 import functools
 import json
 import os
+import signal
+import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -60,11 +65,14 @@ __all__ = [
   "SHARDED_CHECKPOINT_DIR",
   "Counts",
   "Family",
+  "Preempted",
   "Progress",
+  "StudyInUseError",
   "StudyMismatchError",
   "agent_sharding",
   "compile_family",
   "compiled_program",
+  "exclusive",
   "has_checkpoint",
   "host_view",
   "is_primary",
@@ -81,6 +89,20 @@ __all__ = [
 
 class StudyMismatchError(ValueError):
   """The output folder holds a different study's checkpoint."""
+
+
+class StudyInUseError(ValueError):
+  """Another live process holds the output folder's lock (`exclusive`)."""
+
+
+class Preempted(SystemExit):
+  """The study stopped at a signal (SIGTERM) after its running chunk and that chunk's
+  checkpoint: the same command resumes it. Uncaught, it exits with the conventional status,
+  128 + the signal's number (143 for SIGTERM), and no traceback."""
+
+  def __init__(self, signum: int, chunks: int, out_dir: Path):
+    super().__init__(128 + signum)
+    self.signum, self.chunks, self.out_dir = signum, chunks, out_dir
 
 
 class Counts(NamedTuple):
@@ -344,6 +366,98 @@ def prepare_out_dir(
   if is_primary():  # every process has checked the folder alike; one writes it
     atomic_write(config_path, json.dumps(payload, indent=2).encode())
   return resume
+
+
+LOCK_FILE = ".lock"
+
+
+def _lock_holder(path: Path) -> dict | None:
+  try:
+    return json.loads(path.read_text())
+  except (OSError, ValueError):
+    return None  # gone, or written halfway (its writer is between create and write)
+
+
+def _alive(pid: int) -> bool:
+  try:
+    os.kill(pid, 0)
+  except ProcessLookupError:
+    return False
+  except PermissionError:  # another user's live process
+    return True
+  return True
+
+
+@contextlib.contextmanager
+def exclusive(out_dir: Path):
+  """Holds `out_dir`'s lock while the block runs: one writer per output folder.
+
+  The lock is a file, `out_dir/.lock`, created atomically (`O_CREAT | O_EXCL`) and holding
+  the host, PID and start of its holder; process 0 takes it for every process of the study.
+  A second launch raises `StudyInUseError` naming the holder. A lock whose PID is gone on
+  this host (a killed run) is taken over, with a line saying so; a lock of another host is
+  never taken over (its PID cannot be checked from here): on a filesystem shared between
+  hosts the lock refuses a second launch from any host, if the filesystem makes `O_EXCL`
+  atomic (local disks and NFS v3 or later do), and a lock left by a lost host is deleted by
+  hand. The folder is created first (a folder that cannot be created raises `ValueError`
+  naming it). The lock is removed when the block ends, however it ends, if it is still ours.
+  """
+  out_dir = Path(out_dir)
+  if not is_primary():
+    yield
+    return
+  try:
+    out_dir.mkdir(parents=True, exist_ok=True)
+  except OSError as error:
+    raise ValueError(f"cannot create the output folder {out_dir}: {error.strerror}") from None
+  path = out_dir / LOCK_FILE
+  mine = {
+    "host": socket.gethostname(),
+    "pid": os.getpid(),
+    "started": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+  }
+  held = _take_lock(path, mine)
+  try:
+    yield
+  finally:
+    if held and _lock_holder(path) == mine:
+      path.unlink(missing_ok=True)
+
+
+def _take_lock(path: Path, mine: dict) -> bool:
+  """Creates the lock file; False if this process held it already (a nested `exclusive`)."""
+  for _ in range(2):  # a second try after removing a stale lock
+    try:
+      fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+    except FileExistsError:
+      holder = _lock_holder(path)
+      if holder is None:
+        time.sleep(0.1)  # its writer is between create and write, or just removed it
+        holder = _lock_holder(path)
+        if holder is None:
+          continue
+      same_host = holder.get("host") == mine["host"]
+      if same_host and holder.get("pid") == mine["pid"]:
+        return False
+      if same_host and isinstance(holder.get("pid"), int) and not _alive(holder["pid"]):
+        print(
+          f"taking over the lock of {path.parent}: its holder, PID {holder['pid']} (started"
+          f" {holder.get('started')}), is gone from this host",
+          file=sys.stderr,
+        )
+        path.unlink(missing_ok=True)
+        continue
+      raise StudyInUseError(
+        f"{path.parent} is in use by PID {holder.get('pid')} on {holder.get('host')} since"
+        f" {holder.get('started')} (its lock: {path}); wait for it to end, or use another"
+        " --out folder; delete the lock only if that process is gone"
+      ) from None
+    with os.fdopen(fd, "w") as f:
+      f.write(json.dumps(mine))
+      f.flush()
+      os.fsync(f.fileno())
+    return True
+  raise StudyInUseError(f"could not take the lock {path}: another launch is taking it")
 
 
 def has_checkpoint(out_dir: Path) -> bool:
@@ -649,6 +763,33 @@ def compiled_program(family: Family, treedef: Any, shapes: tuple) -> Compiled:
   return Compiled(sharding, carry, init, run_chunk, evaluate)
 
 
+@contextlib.contextmanager
+def _noting_signals(numbers: Sequence[int]):
+  """Notes the signals in `numbers` that arrive while the block runs (in the list it
+  yields) instead of their default action. Python runs a handler between bytecodes, so a
+  signal that arrives during a chunk is seen when the chunk returns. Only the main thread
+  sets handlers: in another thread the signals keep theirs and nothing is noted."""
+  noted: list[int] = []
+  if threading.current_thread() is not threading.main_thread():
+    yield noted
+    return
+  previous = {n: signal.signal(n, lambda number, frame: noted.append(number)) for n in numbers}
+  try:
+    yield noted
+  finally:
+    for number, handler in previous.items():
+      signal.signal(number, handler)
+
+
+def _stop_requested(noted: list[int]) -> int | None:
+  """The signal that stops the study after this chunk, or None. With several processes it
+  is any process's (a collective, so every process stops after the same chunk)."""
+  signum = noted[0] if noted else 0
+  if jax.process_count() > 1:
+    signum = int(np.max(multihost_utils.process_allgather(np.int32(signum))))
+  return signum or None
+
+
 def run(
   family: Family,
   inputs: Any,
@@ -699,34 +840,42 @@ def run(
   first, calls = counts, 0
   spent = {"chunks_s": 0.0, "checkpoints_s": 0.0, "progress_s": 0.0}  # where the loop's time goes
   looped = time.perf_counter()
-  try:
-    while not counts.finished and chunks < family.max_chunks:
-      if max_chunks is not None and calls >= max_chunks:
-        break
-      tick = time.perf_counter()
-      carry = jax.block_until_ready(program.run_chunk(carry, placed))
-      calls += 1
-      tock = time.perf_counter()
-      _save(out_dir, family, carry, chunks + 1)
-      chunks += 1  # after the save: an interruption names the checkpoint on disk
-      saved = time.perf_counter()
-      counts = family.counts(host_view(family.progress(carry)))
-      spent["chunks_s"] += tock - tick
-      spent["checkpoints_s"] += saved - tock
-      spent["progress_s"] += time.perf_counter() - saved
-      bar.update(
-        counts.share, counts.items, counts.steps, first.share, first.steps,
-        counts.slowest, first.slowest,
-      )  # fmt: skip
-  except KeyboardInterrupt:
-    bar.close()
-    if is_primary():
-      print(
-        f"\ninterrupted: the checkpoint after chunk {chunks} is in {out_dir}; run the same"
-        " command again to resume",
-        file=sys.stderr,
-      )
-    raise
+  with _noting_signals((signal.SIGTERM,)) as signals:
+    try:
+      while not counts.finished and chunks < family.max_chunks:
+        if max_chunks is not None and calls >= max_chunks:
+          break
+        tick = time.perf_counter()
+        carry = jax.block_until_ready(program.run_chunk(carry, placed))
+        calls += 1
+        tock = time.perf_counter()
+        _save(out_dir, family, carry, chunks + 1)
+        chunks += 1  # after the save: an interruption names the checkpoint on disk
+        saved = time.perf_counter()
+        counts = family.counts(host_view(family.progress(carry)))
+        spent["chunks_s"] += tock - tick
+        spent["checkpoints_s"] += saved - tock
+        spent["progress_s"] += time.perf_counter() - saved
+        bar.update(
+          counts.share, counts.items, counts.steps, first.share, first.steps,
+          counts.slowest, first.slowest,
+        )  # fmt: skip
+        if not counts.finished and (signum := _stop_requested(signals)) is not None:
+          raise Preempted(signum, chunks, out_dir)  # preemption: the chunk is saved
+    except (KeyboardInterrupt, Preempted) as stop:
+      bar.close()
+      if is_primary():
+        cause = (
+          f"stopped by {signal.Signals(stop.signum).name}"
+          if isinstance(stop, Preempted)
+          else "interrupted"
+        )
+        print(
+          f"\n{cause}: the checkpoint after chunk {chunks} is in {out_dir}; run the same"
+          " command again to resume",
+          file=sys.stderr,
+        )
+      raise
   bar.close()
   if not counts.finished:
     return {"finished": False, "out_dir": str(out_dir)}

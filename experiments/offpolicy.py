@@ -392,25 +392,26 @@ def run(
   """
   out_dir = Path(out_dir)
   study.check()
-  engine.prepare_out_dir(
-    out_dir,
-    study.describe(),
-    agents=[{"nu": nu, "corruption": p, "seed": s} for nu, p, s in study.grid],
-    rerun=" ".join(_rerun_argv(study, out_dir)),
-    versions=("rejax", "gymnax"),
-    results_file=EVALS_FILE,
-  )
-  family = replay_family(study._replace(seeds=1, first_seed=0))
 
   def write(out_dir: Path, outputs, evals) -> None:
     write_evals(out_dir / EVALS_FILE, study, np.asarray(evals))
 
-  outcome = engine.run(
-    family, study.agent_inputs(), out_dir, write, progress=progress, max_chunks=max_chunks
-  )
-  if not outcome["finished"]:
-    return None
-  engine.record_timing(out_dir, outcome["timing"])
+  with engine.exclusive(out_dir):  # one writer per folder
+    engine.prepare_out_dir(
+      out_dir,
+      study.describe(),
+      agents=[{"nu": nu, "corruption": p, "seed": s} for nu, p, s in study.grid],
+      rerun=" ".join(_rerun_argv(study, out_dir)),
+      versions=("rejax", "gymnax"),
+      results_file=EVALS_FILE,
+    )
+    family = replay_family(study._replace(seeds=1, first_seed=0))
+    outcome = engine.run(
+      family, study.agent_inputs(), out_dir, write, progress=progress, max_chunks=max_chunks
+    )
+    if not outcome["finished"]:
+      return None
+    engine.record_timing(out_dir, outcome["timing"])
   return out_dir / EVALS_FILE
 
 

@@ -217,8 +217,15 @@ def run_selection(
   from experiments import compat, noise, study
 
   noise.silence()  # the known third-party messages a user cannot act on (experiments/noise.py)
-  compat.check_physics()
-  study.run_study(selection_study(episodes, max_steps, seeds), out, progress=progress)
+  try:
+    compat.check_physics()
+    study.run_study(selection_study(episodes, max_steps, seeds), out, progress=progress)
+  except (ValueError, compat.UnsupportedPhysicsError) as error:
+    # Bad input, a folder holding another study or in use by another run (`engine.exclusive`).
+    print(f"error: {error}", file=sys.stderr)
+    return 2
+  except KeyboardInterrupt:  # the engine has said where the checkpoint is
+    return 130
   return 0
 
 

@@ -118,23 +118,24 @@ def run_study(
   def normalise(existing: dict) -> dict:  # fields added since take their defaults
     return config_to_dict(config_from_dict(existing))
 
-  engine.prepare_out_dir(
-    out_dir,
-    config_to_dict(config),
-    agents=[{"method": m, "seed": s} for m, s in config.grid],
-    rerun="python -m experiments run --config " + str(out_dir / CONFIG_FILE),
-    normalise=normalise,
-  )
-  family = actor_critic_family(config)
-
   def write(out_dir: Path, outputs, scores) -> None:  # this part's seeds label the rows
     log, episodes = outputs
     results.write_results(out_dir, config, log, episodes, np.asarray(scores))
 
-  outcome = engine.run(
-    family, config.agent_inputs(), out_dir, write, progress=progress, max_chunks=max_chunks
-  )
+  with engine.exclusive(out_dir):  # one writer per folder
+    engine.prepare_out_dir(
+      out_dir,
+      config_to_dict(config),
+      agents=[{"method": m, "seed": s} for m, s in config.grid],
+      rerun="python -m experiments run --config " + str(out_dir / CONFIG_FILE),
+      normalise=normalise,
+    )
+    outcome = engine.run(
+      actor_critic_family(config), config.agent_inputs(), out_dir, write, progress=progress,
+      max_chunks=max_chunks,
+    )  # fmt: skip
+    if outcome["finished"]:
+      engine.record_timing(out_dir, outcome.pop("timing"))  # this stretch's compile, wall, rate
   if outcome["finished"]:
-    engine.record_timing(out_dir, outcome.pop("timing"))  # this stretch's compile, wall, rate
     outcome["scores"] = np.asarray(outcome["scores"])
   return outcome

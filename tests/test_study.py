@@ -2,9 +2,13 @@
 
 import io
 import json
+import os
 import shutil
+import signal
+import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -176,6 +180,75 @@ def test_ctrl_c_leaves_a_usable_checkpoint(tmp_path, monkeypatch):
   assert done["finished"]
   np.testing.assert_array_equal(done["scores"], whole["scores"])
   assert read(tmp_path / "killed" / "episodes.csv") == read(tmp_path / "whole" / "episodes.csv")
+
+
+def test_sigterm_stops_after_the_running_chunk_and_the_same_command_resumes(
+  tmp_path, monkeypatch, capsys
+):
+  """SIGTERM (preemption) during a chunk: the chunk ends, its checkpoint is written, one
+  line says so, and the run exits with 143; the same call resumes to the uninterrupted CSVs."""
+  assert threading.current_thread() is threading.main_thread()  # else SIGTERM ends pytest
+  config = tiny_config()  # 3 chunks
+  whole = study.run_study(config, tmp_path / "whole", progress=False)
+  default = signal.getsignal(signal.SIGTERM)
+  real_save = engine.save_checkpoint
+
+  def preempted_save(*args, **kwargs):  # the signal arrives while chunk 1 is being saved
+    os.kill(os.getpid(), signal.SIGTERM)
+    real_save(*args, **kwargs)
+
+  monkeypatch.setattr(engine, "save_checkpoint", preempted_save)
+  out = tmp_path / "preempted"
+  capsys.readouterr()
+  with pytest.raises(engine.Preempted) as stopped:
+    study.run_study(config, out, progress=False)
+  assert (stopped.value.code, stopped.value.chunks) == (143, 1)
+  assert capsys.readouterr().err.strip().splitlines()[-1] == (
+    f"stopped by SIGTERM: the checkpoint after chunk 1 is in {out}; run the same command"
+    " again to resume"
+  )
+  assert signal.getsignal(signal.SIGTERM) == default and not (out / engine.LOCK_FILE).exists()
+  monkeypatch.setattr(engine, "save_checkpoint", real_save)
+  done = study.run_study(config, out, progress=False)
+  np.testing.assert_array_equal(done["scores"], whole["scores"])
+  for name in ("episodes.csv", "scores.csv"):
+    assert read(out / name) == read(tmp_path / "whole" / name), name
+
+
+def test_one_writer_per_folder_a_stale_lock_and_a_folder_that_cannot_be_made(tmp_path, capsys):
+  from experiments import offpolicy
+
+  out = tmp_path / "study"
+  out.mkdir()
+  lock = out / engine.LOCK_FILE
+  host = socket.gethostname()
+  # A live holder (this test's parent process), and a holder on another host: refused,
+  # before anything compiles, naming the holder; the folder is untouched.
+  for holder in ({"host": host, "pid": os.getppid()}, {"host": "elsewhere", "pid": 1}):
+    lock.write_text(json.dumps({**holder, "started": "2026-12-21T10:00:00+00:00"}))
+    assert cli.main(["run", *TINY, "--out", str(out)]) == 2
+    line = capsys.readouterr().err.strip()
+    assert line == (
+      f"error: {out} is in use by PID {holder['pid']} on {holder['host']} since"
+      f" 2026-12-21T10:00:00+00:00 (its lock: {lock}); wait for it to end, or use another"
+      " --out folder; delete the lock only if that process is gone"
+    )
+    assert sorted(p.name for p in out.iterdir()) == [engine.LOCK_FILE]
+  # Every family's run takes the same lock.
+  with pytest.raises(engine.StudyInUseError, match="in use by PID 1 on elsewhere"):
+    offpolicy.run(offpolicy.ReplayStudy("sac", "pendulum", steps=8, eval_every=4), out)
+  # A holder gone from this host (a killed run): taken over with a line, released at the end.
+  gone = subprocess.Popen([sys.executable, "-c", "pass"])
+  gone.wait()
+  lock.write_text(json.dumps({"host": host, "pid": gone.pid, "started": "2026-12-21T10:00:00"}))
+  assert cli.main(["run", *TINY, "--out", str(out)]) == 0
+  assert f"taking over the lock of {out}: its holder, PID {gone.pid}" in capsys.readouterr().err
+  assert not lock.exists() and (out / "scores.csv").exists()
+  # An output folder that cannot be created: one line, no traceback.
+  assert cli.main(["run", *TINY, "--out", "/proc/tsoft_jax_study"]) == 2
+  assert capsys.readouterr().err.strip() == (
+    "error: cannot create the output folder /proc/tsoft_jax_study: No such file or directory"
+  )
 
 
 def test_a_different_study_in_the_folder_is_refused_untouched(tmp_path, capsys):
