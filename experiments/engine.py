@@ -34,6 +34,7 @@ import contextlib
 import dataclasses
 import datetime
 import functools
+import hashlib
 import json
 import os
 import signal
@@ -62,7 +63,10 @@ SHARDED_CHECKPOINT_DIR = "checkpoint.orbax"  # several processes: one folder per
 __all__ = [
   "CHECKPOINT_FILE",
   "CONFIG_FILE",
+  "LOCK_FILE",
+  "PREVIOUS_CHECKPOINT_FILE",
   "SHARDED_CHECKPOINT_DIR",
+  "CheckpointWriteError",
   "Counts",
   "Family",
   "Preempted",
@@ -89,6 +93,16 @@ __all__ = [
 
 class StudyMismatchError(ValueError):
   """The output folder holds a different study's checkpoint."""
+
+
+class CheckpointWriteError(SystemExit):
+  """A checkpoint could not be written (a full disk, a folder gone read-only): the study
+  stops, its previous checkpoint intact. `run` prints `message` as one line; uncaught, it
+  exits with status 1 and no traceback."""
+
+  def __init__(self, message: str):
+    super().__init__(1)
+    self.message = message
 
 
 class StudyInUseError(ValueError):
@@ -463,7 +477,11 @@ def _take_lock(path: Path, mine: dict) -> bool:
 def has_checkpoint(out_dir: Path) -> bool:
   """Whether `out_dir` holds a checkpoint: one process's file, or several processes'
   sharded folder with a complete chunk in it."""
-  return (out_dir / CHECKPOINT_FILE).exists() or bool(_sharded_steps(out_dir))
+  return (
+    (out_dir / CHECKPOINT_FILE).exists()
+    or (out_dir / PREVIOUS_CHECKPOINT_FILE).exists()
+    or bool(_sharded_steps(out_dir))
+  )
 
 
 def _provenance_of(written: dict) -> list[dict]:
@@ -496,15 +514,109 @@ def atomic_write(path: Path, data: bytes) -> None:
 # --- checkpoints ------------------------------------------------------------------------
 
 
+PREVIOUS_CHECKPOINT_FILE = "checkpoint.previous.msgpack"
+
+
+@functools.cache
+def _writer() -> dict:
+  """The code that writes this process's checkpoints (stored in each one)."""
+  return {"tsoft_jax": tsoft_jax.__version__, "git_commit": source_revision()["git_commit"]}
+
+
 def save_checkpoint(out_dir: Path, carry: Any, chunks: int) -> None:
-  """Writes the carry's leaves (any pytree: Brax and MJX states included) atomically."""
+  """Writes the carry's leaves (any pytree: Brax and MJX states included), with a SHA-256
+  of them and the code that wrote them, to a temporary file; reads it back and compares;
+  then keeps the current checkpoint as the previous one and renames the new one over it.
+
+  A write that fails (a full disk) leaves both earlier files as they were and raises
+  `CheckpointWriteError` with one line to show.
+  """
   leaves = jax.tree.leaves(jax.device_get(carry))
   state = {
     "leaves": {str(i): np.asarray(leaf) for i, leaf in enumerate(leaves)},
     "paths": _leaf_paths(carry),
     "chunks": chunks,
   }
-  atomic_write(out_dir / CHECKPOINT_FILE, serialization.msgpack_serialize(state))
+  payload = serialization.msgpack_serialize(state)
+  data = serialization.msgpack_serialize(
+    {"sha256": hashlib.sha256(payload).hexdigest(), "written_by": _writer(), "payload": payload}
+  )
+  path = out_dir / CHECKPOINT_FILE
+  tmp = path.with_suffix(path.suffix + ".tmp")
+  try:
+    with open(tmp, "wb") as f:
+      f.write(data)
+      f.flush()
+      os.fsync(f.fileno())
+    if tmp.read_bytes() != data:  # what was written reads back whole
+      raise OSError(0, "it did not read back as written")
+  except OSError as error:
+    tmp.unlink(missing_ok=True)
+    reason = error.strerror or str(error)
+    kept = f"the checkpoint after chunk {chunks - 1} is kept" if chunks > 1 else "none was kept"
+    raise CheckpointWriteError(
+      f"could not write the checkpoint after chunk {chunks} to {path} ({reason}); {kept}:"
+      " free space (or fix the folder) and run the same command again to resume"
+    ) from None
+  if path.exists():
+    os.replace(path, out_dir / PREVIOUS_CHECKPOINT_FILE)
+  os.replace(tmp, path)
+
+
+class CorruptCheckpointError(ValueError):
+  """A checkpoint file that cannot be read or whose checksum does not match."""
+
+
+def _read_checkpoint(path: Path) -> dict:
+  """A checkpoint file's state, checked against its SHA-256 (a file written before
+  checksums, tsoft_jax 0.4, is read as it is). Raises CorruptCheckpointError."""
+  try:
+    outer = serialization.msgpack_restore(path.read_bytes())
+  except Exception as error:  # msgpack raises several types for truncated or foreign bytes
+    raise CorruptCheckpointError(f"it cannot be read: {error}") from None
+  if not isinstance(outer, dict):
+    raise CorruptCheckpointError("it is not a checkpoint")
+  if "payload" not in outer:
+    if "leaves" not in outer:
+      raise CorruptCheckpointError("it is not a checkpoint")
+    return outer
+  if hashlib.sha256(outer["payload"]).hexdigest() != outer.get("sha256"):
+    raise CorruptCheckpointError("its checksum does not match its contents")
+  try:
+    state = serialization.msgpack_restore(outer["payload"])
+  except Exception as error:
+    raise CorruptCheckpointError(f"it cannot be read: {error}") from None
+  state["written_by"] = outer.get("written_by", {})
+  return state
+
+
+def _usable_checkpoint(out_dir: Path) -> dict:
+  """The latest checkpoint's state; a corrupt one is named in one line and the previous
+  one is used instead; with none usable, one line says how to start over."""
+  latest, previous = out_dir / CHECKPOINT_FILE, out_dir / PREVIOUS_CHECKPOINT_FILE
+  problem = None
+  if latest.exists():
+    try:
+      return _read_checkpoint(latest)
+    except CorruptCheckpointError as error:
+      problem = f"the checkpoint {latest} is unusable ({error})"
+  if previous.exists():
+    try:
+      state = _read_checkpoint(previous)
+    except CorruptCheckpointError as error:
+      problem = f"{problem + ' and ' if problem else ''}{previous} is unusable too ({error})"
+    else:
+      if problem and is_primary():
+        print(
+          f"{problem}; resuming from the previous one, {previous} (chunk {state['chunks']})",
+          file=sys.stderr,
+        )
+      return state
+  raise StudyMismatchError(
+    f"{problem or f'no checkpoint in {out_dir}'}, and no usable earlier one is kept: to start"
+    f" the study over, delete {latest.name} and {previous.name} in {out_dir}, or use another"
+    " --out folder"
+  )
 
 
 def _leaf_paths(tree) -> str:
@@ -520,21 +632,30 @@ def load_checkpoint(
   """Restores a carry shaped like `template`; a checkpoint of another shape is refused.
 
   `from_checkpoint(stored, template)` undoes a family's `to_checkpoint` (trimmed leaves)."""
-  state = serialization.msgpack_restore((out_dir / CHECKPOINT_FILE).read_bytes())
+  state = _usable_checkpoint(out_dir)
+  written = state.get("written_by", {}).get("tsoft_jax", "0.4 or earlier")
+  misfit = StudyMismatchError(
+    f"the checkpoint in {out_dir} does not fit this study"
+    + (
+      f" (it was written by tsoft_jax {written}, this is {tsoft_jax.__version__})"
+      if written != tsoft_jax.__version__
+      else ""
+    )
+  )
   leaves, treedef = jax.tree.flatten(template)
   stored = [state["leaves"][str(i)] for i in range(len(state["leaves"]))]
   if state.get("paths") != _leaf_paths(template) or len(stored) != len(leaves):
-    raise StudyMismatchError(f"the checkpoint in {out_dir} does not fit this study")
+    raise misfit
   try:
     restored = jax.tree.leaves(from_checkpoint(jax.tree.unflatten(treedef, stored), template))
   except ValueError as error:
-    raise StudyMismatchError(f"the checkpoint in {out_dir} does not fit this study") from error
+    raise misfit from error
   shapes_match = len(restored) == len(leaves) and all(
     np.shape(a) == np.shape(b) and np.asarray(a).dtype == np.dtype(b.dtype)
     for a, b in zip(restored, leaves, strict=False)
   )
   if not shapes_match:
-    raise StudyMismatchError(f"the checkpoint in {out_dir} does not fit this study")
+    raise misfit
   carry = jax.tree.unflatten(treedef, [jnp.asarray(leaf) for leaf in restored])
   return carry, int(state["chunks"])
 
@@ -862,6 +983,10 @@ def run(
         )  # fmt: skip
         if not counts.finished and (signum := _stop_requested(signals)) is not None:
           raise Preempted(signum, chunks, out_dir)  # preemption: the chunk is saved
+    except CheckpointWriteError as error:
+      bar.close()
+      print(f"\nerror: {error.message}", file=sys.stderr)
+      raise
     except (KeyboardInterrupt, Preempted) as stop:
       bar.close()
       if is_primary():
@@ -891,4 +1016,6 @@ def run(
   }
   if is_primary():
     write_results(out_dir, outputs, scores)
+    # The last checkpoint stays (leaf statistics read it); the one before is not needed.
+    (out_dir / PREVIOUS_CHECKPOINT_FILE).unlink(missing_ok=True)
   return {"finished": True, "out_dir": str(out_dir), "scores": scores, "timing": timing}

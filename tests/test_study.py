@@ -1,5 +1,7 @@
 """Running studies for real: resume, Ctrl-C, the CLI end to end, bad input."""
 
+import contextlib
+import errno
 import io
 import json
 import os
@@ -251,6 +253,109 @@ def test_one_writer_per_folder_a_stale_lock_and_a_folder_that_cannot_be_made(tmp
   )
 
 
+def test_a_corrupt_checkpoint_falls_back_to_the_previous_one_or_says_how_to_start_over(
+  tmp_path, capsys
+):
+  config = tiny_config()  # 3 chunks
+  whole = tmp_path / "whole"
+  study.run_study(config, whole, progress=False)
+  assert not (whole / engine.PREVIOUS_CHECKPOINT_FILE).exists()  # removed once finished
+  out = tmp_path / "study"
+  study.run_study(config, out, max_chunks=2, progress=False)
+  latest, previous = out / engine.CHECKPOINT_FILE, out / engine.PREVIOUS_CHECKPOINT_FILE
+  assert previous.exists()
+  good_latest = latest.read_bytes()
+  # The latest checkpoint's bytes damaged: one line naming it, the resume starts from the
+  # previous one (chunk 1) and ends with the uninterrupted run's CSVs.
+  damaged = bytearray(good_latest)
+  damaged[len(damaged) // 2] ^= 0xFF
+  latest.write_bytes(bytes(damaged))
+  capsys.readouterr()
+  assert cli.main(["run", *TINY, "--out", str(out)]) == 0
+  assert (
+    f"the checkpoint {latest} is unusable (its checksum does not match its contents);"
+    f" resuming from the previous one, {previous} (chunk 1)"
+  ) in capsys.readouterr().err
+  for name in ("episodes.csv", "scores.csv"):
+    assert read(out / name) == read(whole / name), name
+  # Both unusable (truncated, then garbage): one line on how to start over, exit 2.
+  again = tmp_path / "again"
+  study.run_study(config, again, max_chunks=2, progress=False)
+  (again / engine.CHECKPOINT_FILE).write_bytes(good_latest[:100])
+  (again / engine.PREVIOUS_CHECKPOINT_FILE).write_bytes(b"not a checkpoint")
+  assert cli.main(["run", *TINY, "--out", str(again)]) == 2
+  line = capsys.readouterr().err.strip()
+  assert line.startswith(f"error: the checkpoint {again / engine.CHECKPOINT_FILE} is unusable")
+  assert line.endswith(
+    f"to start the study over, delete {engine.CHECKPOINT_FILE} and"
+    f" {engine.PREVIOUS_CHECKPOINT_FILE} in {again}, or use another --out folder"
+  )
+  # Each checkpoint records the code that wrote it.
+  state = engine._read_checkpoint(out / engine.CHECKPOINT_FILE)
+  assert state["written_by"]["tsoft_jax"] == tsoft_jax.__version__
+
+
+def test_a_full_disk_keeps_the_previous_checkpoint_and_stops_in_one_line(
+  tmp_path, monkeypatch, capsys
+):
+  """The second checkpoint's write fails for want of space: a real small filesystem (a
+  1 MiB tmpfs, filled after the first checkpoint) where the machine lets this process mount
+  one, else ENOSPC injected at the write's fsync. The first checkpoint stays, one line says
+  so (exit 1 from the command line), and after space is freed the same command resumes."""
+  config = tiny_config()
+  whole = study.run_study(config, tmp_path / "whole", progress=False)
+  disk = tmp_path / "disk"
+  disk.mkdir()
+  mounted = subprocess.run(
+    ["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(disk)], capture_output=True
+  ).returncode == 0  # fmt: skip
+  out = disk / "study"
+  filler = disk / "filler"
+  real_save, real_fsync = engine.save_checkpoint, os.fsync
+  saves = []
+
+  def fsync(fd):  # the injected fault: no space for the second checkpoint
+    if len(saves) == 1 and os.readlink(f"/proc/self/fd/{fd}").endswith(".msgpack.tmp"):
+      raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+    real_fsync(fd)
+
+  def save_then_fill(*args, **kwargs):
+    real_save(*args, **kwargs)
+    saves.append(1)
+    if mounted and len(saves) == 1:  # the real fault: the disk fills up
+      with open(filler, "wb") as f, contextlib.suppress(OSError):
+        while True:
+          f.write(b"\0" * 65536)
+          f.flush()
+
+  try:
+    monkeypatch.setattr(engine, "save_checkpoint", save_then_fill)
+    if not mounted:
+      monkeypatch.setattr(engine.os, "fsync", fsync)
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as stopped:  # uncaught: exit status 1, no traceback
+      cli.main(["run", *TINY, "--out", str(out)])
+    assert stopped.value.code == 1
+    assert capsys.readouterr().err.strip().splitlines()[-1] == (
+      f"error: could not write the checkpoint after chunk 2 to {out / engine.CHECKPOINT_FILE}"
+      " (No space left on device); the checkpoint after chunk 1 is kept: free space (or fix"
+      " the folder) and run the same command again to resume"
+    )
+    assert sorted(p.name for p in out.iterdir()) == ["checkpoint.msgpack", "config.json"]
+    monkeypatch.undo()
+    filler.unlink(missing_ok=True)
+    assert cli.main(["run", *TINY, "--out", str(out)]) == 0
+    assert read(out / "episodes.csv") == read(tmp_path / "whole" / "episodes.csv")
+    np.testing.assert_array_equal(
+      [float(r["test_median"]) for r in results.read_csv(out / "scores.csv")],
+      [float(r["test_median"]) for r in results.read_csv(tmp_path / "whole" / "scores.csv")],
+    )
+    assert whole["finished"]
+  finally:
+    if mounted:
+      subprocess.run(["umount", "-l", str(disk)], capture_output=True)
+
+
 def test_a_different_study_in_the_folder_is_refused_untouched(tmp_path, capsys):
   out = tmp_path / "study"
   study.run_study(tiny_config(), out, max_chunks=1, progress=False)
@@ -415,6 +520,17 @@ def test_checkpoints_of_mjx_states_round_trip(tmp_path):
     np.testing.assert_array_equal(a, b)
   other = jax.eval_shape(trainer.init, seeds[:2], jax.tree.map(lambda x: x[:2], methods))
   with pytest.raises(engine.StudyMismatchError):
+    engine.load_checkpoint(tmp_path, other)
+  # A file of tsoft_jax 0.4 (no checksum, no writer) still resumes.
+  from flax import serialization
+
+  leaves = {str(i): np.asarray(x) for i, x in enumerate(jax.tree.leaves(carry))}
+  old = {"leaves": leaves, "paths": engine._leaf_paths(carry), "chunks": 2}
+  (tmp_path / engine.CHECKPOINT_FILE).write_bytes(serialization.msgpack_serialize(old))
+  restored, chunks = engine.load_checkpoint(tmp_path, fresh_template)
+  assert chunks == 2
+  np.testing.assert_array_equal(jax.tree.leaves(restored)[-1], jax.tree.leaves(carry)[-1])
+  with pytest.raises(engine.StudyMismatchError, match=r"written by tsoft_jax 0\.4 or earlier"):
     engine.load_checkpoint(tmp_path, other)
 
 
