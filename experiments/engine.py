@@ -409,7 +409,8 @@ def exclusive(out_dir: Path):
   The lock is a file, `out_dir/.lock`, created atomically (`O_CREAT | O_EXCL`) and holding
   the host, PID and start of its holder; process 0 takes it for every process of the study.
   A second launch raises `StudyInUseError` naming the holder. A lock whose PID is gone on
-  this host (a killed run) is taken over, with a line saying so; a lock of another host is
+  this host (a killed run), or that the same SLURM job wrote (a requeued job, which may run
+  on another host), is taken over, with a line saying so; another host's lock is otherwise
   never taken over (its PID cannot be checked from here): on a filesystem shared between
   hosts the lock refuses a second launch from any host, if the filesystem makes `O_EXCL`
   atomic (local disks and NFS v3 or later do), and a lock left by a lost host is deleted by
@@ -429,6 +430,8 @@ def exclusive(out_dir: Path):
     "host": socket.gethostname(),
     "pid": os.getpid(),
     "started": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+    # A requeued SLURM job keeps its id and may start on another host.
+    "slurm_job": os.environ.get("SLURM_JOB_ID"),
   }
   held = _take_lock(path, mine)
   try:
@@ -453,10 +456,13 @@ def _take_lock(path: Path, mine: dict) -> bool:
       same_host = holder.get("host") == mine["host"]
       if same_host and holder.get("pid") == mine["pid"]:
         return False
-      if same_host and isinstance(holder.get("pid"), int) and not _alive(holder["pid"]):
+      stale = same_host and isinstance(holder.get("pid"), int) and not _alive(holder["pid"])
+      requeued = mine["slurm_job"] is not None and holder.get("slurm_job") == mine["slurm_job"]
+      if stale or requeued:
+        gone = "is gone from this host" if stale else f"ran in this SLURM job ({mine['slurm_job']})"
         print(
           f"taking over the lock of {path.parent}: its holder, PID {holder['pid']} (started"
-          f" {holder.get('started')}), is gone from this host",
+          f" {holder.get('started')}), {gone}",
           file=sys.stderr,
         )
         path.unlink(missing_ok=True)

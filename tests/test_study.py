@@ -217,7 +217,9 @@ def test_sigterm_stops_after_the_running_chunk_and_the_same_command_resumes(
     assert read(out / name) == read(tmp_path / "whole" / name), name
 
 
-def test_one_writer_per_folder_a_stale_lock_and_a_folder_that_cannot_be_made(tmp_path, capsys):
+def test_one_writer_per_folder_a_stale_lock_and_a_folder_that_cannot_be_made(
+  tmp_path, monkeypatch, capsys
+):
   from experiments import offpolicy
 
   out = tmp_path / "study"
@@ -246,6 +248,12 @@ def test_one_writer_per_folder_a_stale_lock_and_a_folder_that_cannot_be_made(tmp
   assert cli.main(["run", *TINY, "--out", str(out)]) == 0
   assert f"taking over the lock of {out}: its holder, PID {gone.pid}" in capsys.readouterr().err
   assert not lock.exists() and (out / "scores.csv").exists()
+  # Another host's lock written by this SLURM job (requeued): taken over.
+  monkeypatch.setenv("SLURM_JOB_ID", "4242")
+  lock.write_text(json.dumps({"host": "elsewhere", "pid": 1, "slurm_job": "4242"}))
+  assert cli.main(["run", *TINY, "--out", str(out)]) == 0
+  assert "PID 1 (started None), ran in this SLURM job (4242)" in capsys.readouterr().err
+  assert not lock.exists()
   # An output folder that cannot be created: one line, no traceback.
   assert cli.main(["run", *TINY, "--out", "/proc/tsoft_jax_study"]) == 2
   assert capsys.readouterr().err.strip() == (
