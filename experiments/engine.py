@@ -510,11 +510,16 @@ def record_timing(out_dir: Path, timing: dict) -> None:
 def atomic_write(path: Path, data: bytes) -> None:
   """Writes `data` to a temporary beside `path`, syncs it, then renames it over `path`."""
   tmp = path.with_suffix(path.suffix + ".tmp")
-  with open(tmp, "wb") as f:
+  _write_synced(tmp, data)
+  os.replace(tmp, path)
+
+
+def _write_synced(path: Path, data: bytes) -> None:
+  """Writes `data` to `path` and syncs it to the disk before returning."""
+  with open(path, "wb") as f:
     f.write(data)
     f.flush()
     os.fsync(f.fileno())
-  os.replace(tmp, path)
 
 
 # --- checkpoints ------------------------------------------------------------------------
@@ -550,10 +555,7 @@ def save_checkpoint(out_dir: Path, carry: Any, chunks: int) -> None:
   path = out_dir / CHECKPOINT_FILE
   tmp = path.with_suffix(path.suffix + ".tmp")
   try:
-    with open(tmp, "wb") as f:
-      f.write(data)
-      f.flush()
-      os.fsync(f.fileno())
+    _write_synced(tmp, data)
     if tmp.read_bytes() != data:  # what was written reads back whole
       raise OSError(0, "it did not read back as written")
   except OSError as error:
