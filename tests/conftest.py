@@ -8,22 +8,27 @@ import pytest
 
 _SESSION_CACHE: list[str] = []
 
-# XLA:CPU compiles with LLVM's expensive optimisation passes off in the tests. Compiling is
-# most of the suite's time and this compiles 1.5x faster (the one-device reference run:
-# 38 s against 57.5 s, compile included); its numbers are bit-for-bit the default's (every
-# field of tests/reference_run.py's 300 steps, 2026-12-20; the sharded run's too, 2026-12-21).
-# The subprocesses the tests start inherit it, beside the CLI's own flags.
+# XLA:CPU compiles faster in the tests; compiling is most of the suite's time.
+# - LLVM's expensive optimisation passes off: 1.5x faster compiles (the one-device reference
+#   run: 38 s against 57.5 s, compile included), bit-for-bit the default's numbers (every
+#   field of tests/reference_run.py's 300 steps, 2026-12-20; the sharded run's too).
+# - XLA:CPU's loop emitters instead of its fusion emitters: the chunk program of the CLI's
+#   tiny study compiles in 10 s against 21 s, and five of the largest tests took 125 s
+#   against 178 s, their run time unchanged (2026-12-21). Not bit-for-bit the default's: the
+#   reference run's sums move by up to 5.6e-6 relative (its tests allow 5e-6 against the
+#   recording; they pass). Every comparison within the suite runs under the same flags.
+# The subprocesses the tests start inherit them, beside the CLI's own flags.
 # TSOFT_TEST_XLA_DEFAULTS=1 runs the whole suite with XLA's defaults.
-# Not used, measured (2026-12-21, the whole suite): adding --xla_backend_optimization_level=0
-# and --xla_cpu_use_fusion_emitters=false compiles the reference run 2.1x faster, but its
+# Not used, measured (2026-12-21, the whole suite): XLA's optimisation level 0 as well
+# (--xla_backend_optimization_level=0) compiles the reference run 2.1x faster, but its
 # programs run 3x slower, the rejax and off-policy tests (which run more than they compile)
 # took 2x to 6x longer, the suite 1,207 s against 857 s, and six exact-equality tests failed
 # (programs that rounded alike no longer do).
-TEST_XLA_FLAG = "--xla_llvm_disable_expensive_passes=true"
+TEST_XLA_FLAGS = ("--xla_llvm_disable_expensive_passes=true", "--xla_cpu_use_fusion_emitters=false")
 
 
 def pytest_configure(config):
-  """Faster XLA compiles (`TEST_XLA_FLAG`), a compilation cache for the session, then the
+  """Faster XLA compiles (`TEST_XLA_FLAGS`), a compilation cache for the session, then the
   physics check.
 
   Many tests compile the same programs (the CLI's tiny study, the same agent at other
@@ -35,8 +40,9 @@ def pytest_configure(config):
   traceback (MuJoCo 4.1 with brax 0.14.2: `no attribute 'geom_solmix'`).
   """
   flags = os.environ.get("XLA_FLAGS", "")
-  if os.environ.get("TSOFT_TEST_XLA_DEFAULTS") != "1" and TEST_XLA_FLAG not in flags:
-    os.environ["XLA_FLAGS"] = f"{flags} {TEST_XLA_FLAG}".strip()  # before JAX's backend starts
+  if os.environ.get("TSOFT_TEST_XLA_DEFAULTS") != "1":
+    missing = [flag for flag in TEST_XLA_FLAGS if flag.split("=")[0] not in flags]
+    os.environ["XLA_FLAGS"] = " ".join([flags, *missing]).strip()  # before JAX's backend starts
   if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     _SESSION_CACHE.append(tempfile.mkdtemp(prefix="tsoft-jax-test-cache-"))
     os.environ["JAX_COMPILATION_CACHE_DIR"] = _SESSION_CACHE[0]

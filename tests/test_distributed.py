@@ -31,9 +31,9 @@ def _free_port() -> int:
 
 
 def _start(out: Path, *extra: str) -> subprocess.Popen:
-  # The suite's XLA flags (tests/conftest.py: LLVM's expensive passes off, bit-for-bit the
-  # default's numbers, 1.5x faster compiles) and the CLI's, which it adds to them: every
-  # launch compiles, and the bytes are compared between launches under the same flags.
+  # The suite's XLA flags (tests/conftest.py: faster compiles) and the CLI's, which it adds
+  # to them: every launch compiles, and the bytes are compared between launches under the
+  # same flags.
   env = dict(os.environ, JAX_PLATFORMS="cpu")
   return subprocess.Popen(
     [sys.executable, "-m", "experiments", *STUDY, "--out", str(out), *extra],

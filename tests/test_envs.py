@@ -37,29 +37,34 @@ def test_every_task_of_the_table_names_an_environment():
 
 
 @functools.cache
-def swingup(episode_length=5):
-  env = make_env("swingup", backend="generalized", episode_length=episode_length)
+def swingup():
+  """Swingup with episodes of 5 steps, and its reset and step over a batch. Every test here
+  steps batches of `BATCH`, so that one compiled reset and step serve them all."""
+  env = make_env("swingup", backend="generalized", episode_length=5)
   return env, jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
+
+
+BATCH = 8
 
 
 def test_swingup_starts_hanging_down_and_rewards_cos_theta():
   env, reset, step = swingup()
   assert env.observation_size == 5 and env.action_size == 1
-  states = reset(jax.random.split(jax.random.PRNGKey(0), 8))
+  states = reset(jax.random.split(jax.random.PRNGKey(0), BATCH))
   x, _, cos, sin, _ = states.obs.T
   assert bool(jnp.all(cos < -0.99))  # hanging down, small perturbation
   np.testing.assert_array_equal(x, 0.0)  # PyBullet: the cart starts at rest at x = 0
   np.testing.assert_allclose(cos**2 + sin**2, 1.0, rtol=1e-5)
-  states = step(states, jnp.zeros((8, 1)))
+  states = step(states, jnp.zeros((BATCH, 1)))
   angle = states.physics.pipeline_state.q[:, 1]
   np.testing.assert_allclose(states.reward, jnp.cos(angle), rtol=1e-5)
   assert float(states.terminated.sum()) == 0.0
 
 
 def test_truncation_keeps_the_true_last_observation_and_resets():
-  _env, reset, step = swingup(episode_length=5)
-  states = reset(jax.random.split(jax.random.PRNGKey(1), 4))
-  push = jnp.ones((4, 1))
+  _env, reset, step = swingup()
+  states = reset(jax.random.split(jax.random.PRNGKey(1), BATCH))
+  push = jnp.ones((BATCH, 1))
   for t in range(1, 6):
     prev = states
     states = step(states, push)
@@ -73,7 +78,7 @@ def test_truncation_keeps_the_true_last_observation_and_resets():
   assert bool(jnp.all(states.final_obs[:, 0] > 0.02))
   assert bool(jnp.all(states.obs[:, 0] == 0)) and bool(jnp.all(states.obs[:, 2] < -0.99))
   # Each env got its own fresh random start (the hanging angle).
-  assert len(np.unique(np.asarray(states.obs[:, 3]))) == 4
+  assert len(np.unique(np.asarray(states.obs[:, 3]))) == BATCH
   states = step(states, push)
   assert bool(jnp.all(states.truncated == 0)) and bool(jnp.all(states.episode_step == 1))
 
@@ -81,7 +86,7 @@ def test_truncation_keeps_the_true_last_observation_and_resets():
 def test_termination_is_not_truncation():
   env = make_env("cartpole", backend="generalized", episode_length=1000)
   step = jax.jit(env.step)
-  state = env.reset(jax.random.PRNGKey(0))
+  state = jax.jit(env.reset)(jax.random.PRNGKey(0))  # eager, its ops would compile one by one
   ended = None
   for t in range(1, 50):
     state = step(state, jnp.ones(1))  # full push: the pole tips back past 12 degrees
@@ -97,10 +102,10 @@ def test_termination_is_not_truncation():
 
 def test_same_key_same_rollout():
   _env, reset, step = swingup()
-  a = reset(jax.random.split(jax.random.PRNGKey(3), 2))
-  b = reset(jax.random.split(jax.random.PRNGKey(3), 2))
+  a = reset(jax.random.split(jax.random.PRNGKey(3), BATCH))
+  b = reset(jax.random.split(jax.random.PRNGKey(3), BATCH))
   for _ in range(3):
-    push = jnp.full((2, 1), 0.3, jnp.float32)
+    push = jnp.full((BATCH, 1), 0.3, jnp.float32)
     a, b = step(a, push), step(b, push)
   np.testing.assert_array_equal(a.obs, b.obs)
 
@@ -109,7 +114,7 @@ def test_step_many_is_the_vmapped_step_with_resets_only_when_an_episode_ends():
   # Cart-pole under full pushes: terminations at different times (7-9 steps) and
   # truncations at 12 (the gentle pushes).
   env = make_env("cartpole", backend="generalized", episode_length=12)
-  states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(5), 6))
+  states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(5), 6))
   actions = jnp.array([-1.0, -0.05, 0.0, 0.0, 0.05, 1.0])[:, None]
 
   def roll(step):

@@ -42,8 +42,8 @@ def test_one_device_matches_the_recorded_run():
 
 def test_agents_sharded_over_two_cpu_devices_match_the_recorded_run():
   # The CLI's CPU flags (two devices, region-analysis copy insertion) added to the suite's
-  # (tests/conftest.py): with LLVM's expensive passes off this run printed the same JSON,
-  # byte for byte, as with the CLI's flags alone (2026-12-21), and compiles faster.
+  # (tests/conftest.py, faster compiles). With LLVM's expensive passes off alone this run
+  # printed the same JSON, byte for byte, as with the CLI's flags alone (2026-12-21).
   env = dict(os.environ, JAX_PLATFORMS="cpu")
   apply_cpu_flags(env, cores=2)
   out = subprocess.run(
