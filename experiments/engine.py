@@ -33,6 +33,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import datetime
+import fcntl
 import functools
 import hashlib
 import json
@@ -406,16 +407,19 @@ def _alive(pid: int) -> bool:
 def exclusive(out_dir: Path):
   """Holds `out_dir`'s lock while the block runs: one writer per output folder.
 
-  The lock is a file, `out_dir/.lock`, created atomically (`O_CREAT | O_EXCL`) and holding
-  the host, PID and start of its holder; process 0 takes it for every process of the study.
-  A second launch raises `StudyInUseError` naming the holder. A lock whose PID is gone on
-  this host (a killed run), or that the same SLURM job wrote (a requeued job, which may run
-  on another host), is taken over, with a line saying so; another host's lock is otherwise
-  never taken over (its PID cannot be checked from here): on a filesystem shared between
-  hosts the lock refuses a second launch from any host, if the filesystem makes `O_EXCL`
-  atomic (local disks and NFS v3 or later do), and a lock left by a lost host is deleted by
-  hand. The folder is created first (a folder that cannot be created raises `ValueError`
-  naming it). The lock is removed when the block ends, however it ends, if it is still ours.
+  The lock is the file `out_dir/.lock`, held with `flock` (so the kernel releases it when its
+  holder dies, however it dies) and holding the host, PID and start of its holder; process 0
+  takes it for every process of the study. A second launch raises `StudyInUseError` naming
+  the holder. Every decision about the file is taken under the flock, so of several
+  launches at once exactly one wins, a stale lock included. A lock file whose flock is free
+  is taken over, with a line saying so, when its PID is gone from this host (a killed run)
+  or the same SLURM job wrote it (a requeued job, which may run on another host); otherwise
+  it is still refused: its holder may be live on another host, where the flock may not
+  reach (a filesystem that keeps locks per node), or a version of this code that locked
+  without flock. So on a filesystem shared between hosts a second launch from any host is
+  refused, and a lock left by a lost host is deleted by hand. The folder is created first (a
+  folder that cannot be created raises `ValueError` naming it). The lock is removed when the
+  block ends, however it ends.
   """
   out_dir = Path(out_dir)
   if not is_primary():
@@ -433,51 +437,69 @@ def exclusive(out_dir: Path):
     # A requeued SLURM job keeps its id and may start on another host.
     "slurm_job": os.environ.get("SLURM_JOB_ID"),
   }
-  held = _take_lock(path, mine)
+  fd = _take_lock(path, mine)
   try:
     yield
   finally:
-    if held and _lock_holder(path) == mine:
-      path.unlink(missing_ok=True)
+    if fd is not None:
+      if _inode(path) == os.fstat(fd).st_ino:  # still ours (not deleted by hand and retaken)
+        path.unlink()  # before the flock goes, so that a later launch makes a new file
+      os.close(fd)
 
 
-def _take_lock(path: Path, mine: dict) -> bool:
-  """Creates the lock file; False if this process held it already (a nested `exclusive`)."""
-  for _ in range(2):  # a second try after removing a stale lock
+def _inode(path: Path) -> int | None:
+  try:
+    return os.stat(path).st_ino
+  except FileNotFoundError:
+    return None
+
+
+def _in_use(path: Path, holder: dict) -> StudyInUseError:
+  return StudyInUseError(
+    f"{path.parent} is in use by PID {holder.get('pid')} on {holder.get('host')} since"
+    f" {holder.get('started')} (its lock: {path}); wait for it to end, or use another"
+    " --out folder; delete the lock only if that process is gone"
+  )
+
+
+def _take_lock(path: Path, mine: dict) -> int | None:
+  """Takes the lock: the open descriptor that holds its flock, or None if this process
+  holds it already (a nested `exclusive`)."""
+  holder = _lock_holder(path)
+  if holder and (holder.get("host"), holder.get("pid")) == (mine["host"], mine["pid"]):
+    return None
+  for _ in range(3):  # again if the file was removed between our open and our flock
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
     try:
-      fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
-    except FileExistsError:
-      holder = _lock_holder(path)
-      if holder is None:
-        time.sleep(0.1)  # its writer is between create and write, or just removed it
-        holder = _lock_holder(path)
-        if holder is None:
-          continue
+      fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+      os.close(fd)
+      time.sleep(0.1)  # a holder that has just taken it may not have written it yet
+      raise _in_use(path, _lock_holder(path) or {}) from None
+    except OSError:
+      pass  # no flock on this filesystem: the holder's file alone decides, as below
+    if _inode(path) != os.fstat(fd).st_ino:  # its last holder removed it: open the new one
+      os.close(fd)
+      continue
+    holder = _lock_holder(path)
+    if holder:
       same_host = holder.get("host") == mine["host"]
-      if same_host and holder.get("pid") == mine["pid"]:
-        return False
       stale = same_host and isinstance(holder.get("pid"), int) and not _alive(holder["pid"])
       requeued = mine["slurm_job"] is not None and holder.get("slurm_job") == mine["slurm_job"]
-      if stale or requeued:
-        gone = "is gone from this host" if stale else f"ran in this SLURM job ({mine['slurm_job']})"
-        print(
-          f"taking over the lock of {path.parent}: its holder, PID {holder['pid']} (started"
-          f" {holder.get('started')}), {gone}",
-          file=sys.stderr,
-        )
-        path.unlink(missing_ok=True)
-        continue
-      raise StudyInUseError(
-        f"{path.parent} is in use by PID {holder.get('pid')} on {holder.get('host')} since"
-        f" {holder.get('started')} (its lock: {path}); wait for it to end, or use another"
-        " --out folder; delete the lock only if that process is gone"
-      ) from None
-    with os.fdopen(fd, "w") as f:
-      f.write(json.dumps(mine))
-      f.flush()
-      os.fsync(f.fileno())
-    return True
-  raise StudyInUseError(f"could not take the lock {path}: another launch is taking it")
+      if not (stale or requeued):
+        os.close(fd)
+        raise _in_use(path, holder)
+      gone = "is gone from this host" if stale else f"ran in this SLURM job ({mine['slurm_job']})"
+      print(
+        f"taking over the lock of {path.parent}: its holder, PID {holder['pid']} (started"
+        f" {holder.get('started')}), {gone}",
+        file=sys.stderr,
+      )
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, json.dumps(mine).encode(), 0)
+    os.fsync(fd)
+    return fd
+  raise StudyInUseError(f"could not take the lock {path}: other launches are taking it")
 
 
 def has_checkpoint(out_dir: Path) -> bool:
