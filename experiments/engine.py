@@ -649,6 +649,19 @@ def _usable_checkpoint(out_dir: Path) -> dict:
   )
 
 
+def _misfit(out_dir: Path, state: dict) -> StudyMismatchError:
+  """The error for a checkpoint that does not fit the study, naming the tsoft_jax version
+  that wrote it where it is not this one (its `written_by`, absent before 0.5)."""
+  written, this = state.get("written_by", {}).get("tsoft_jax"), tsoft_jax.__version__
+  if written is None:
+    versions = f" (it names no version: tsoft_jax 0.4 or an early 0.5 wrote it; this is {this})"
+  else:
+    versions = f" (it was written by tsoft_jax {written}, this is {this})"
+  return StudyMismatchError(
+    f"the checkpoint in {out_dir} does not fit this study" + (versions if written != this else "")
+  )
+
+
 def _leaf_paths(tree) -> str:
   """The leaves' key paths: a structure fingerprint that is the same in every process
   (a treedef's repr can hold object addresses)."""
@@ -663,15 +676,7 @@ def load_checkpoint(
 
   `from_checkpoint(stored, template)` undoes a family's `to_checkpoint` (trimmed leaves)."""
   state = _usable_checkpoint(out_dir)
-  written = state.get("written_by", {}).get("tsoft_jax", "0.4 or earlier")
-  misfit = StudyMismatchError(
-    f"the checkpoint in {out_dir} does not fit this study"
-    + (
-      f" (it was written by tsoft_jax {written}, this is {tsoft_jax.__version__})"
-      if written != tsoft_jax.__version__
-      else ""
-    )
-  )
+  misfit = _misfit(out_dir, state)
   leaves, treedef = jax.tree.flatten(template)
   stored = [state["leaves"][str(i)] for i in range(len(state["leaves"]))]
   if state.get("paths") != _leaf_paths(template) or len(stored) != len(leaves):
@@ -723,7 +728,7 @@ def save_sharded_checkpoint(out_dir: Path, carry: Any, chunks: int) -> None:
 
   # orbax refuses empty arrays (MJX states hold some: no contacts); they are rebuilt on load.
   leaves = {str(i): leaf for i, leaf in enumerate(jax.tree.leaves(carry)) if leaf.size}
-  meta = {"paths": _leaf_paths(carry), "chunks": chunks, **_topology()}
+  meta = {"paths": _leaf_paths(carry), "chunks": chunks, "written_by": _writer(), **_topology()}
   manager = _manager(out_dir)
   manager.save(
     chunks,
@@ -750,7 +755,7 @@ def load_sharded_checkpoint(
       f" {_topology_text(_topology())}: run it on the same topology, or use another --out"
     )
   if meta["paths"] != _leaf_paths(template):
-    raise StudyMismatchError(f"the checkpoint in {out_dir} does not fit this study")
+    raise _misfit(out_dir, meta)
   leaves, treedef = jax.tree.flatten(template)
   abstract = {
     str(i): jax.ShapeDtypeStruct(leaf.shape, leaf.dtype, sharding=sharding)

@@ -665,3 +665,37 @@ def test_a_checkpoint_of_several_processes_is_refused_on_one(tmp_path, capsys):
     f"error: the checkpoint in {out} was written by several processes; this run has"
     " 1 process(es) with 1 device(s) in all: run it on the same topology, or use another --out"
   )
+
+
+def test_a_checkpoint_that_does_not_fit_names_the_versions_that_wrote_and_read_it(
+  tmp_path, monkeypatch
+):
+  """One process's file and several processes' orbax folder (here written by one process)
+  both record the tsoft_jax version that wrote them; a checkpoint that does not fit the
+  study names it beside this one, or says it names none."""
+  import jax.numpy as jnp
+
+  carry = {"a": jnp.arange(4.0), "b": jnp.ones((4, 3))}
+  other = {"a": jnp.arange(4.0), "c": jnp.ones((4, 3))}
+  sharding = engine.agent_sharding(4)
+  monkeypatch.setattr(engine, "_writer", lambda: {"tsoft_jax": "0.4.9", "git_commit": "abc"})
+  one, sharded = tmp_path / "one", tmp_path / "sharded"
+  one.mkdir()
+  engine.save_checkpoint(one, carry, 3)
+  engine.save_sharded_checkpoint(sharded, carry, 3)
+  this = tsoft_jax.__version__
+  load_sharded = lambda out, template: engine.load_sharded_checkpoint(out, template, sharding)
+  for out, load in ((one, engine.load_checkpoint), (sharded, load_sharded)):
+    with pytest.raises(engine.StudyMismatchError) as refused:
+      load(out, other)
+    assert str(refused.value) == (
+      f"the checkpoint in {out} does not fit this study"
+      f" (it was written by tsoft_jax 0.4.9, this is {this})"
+    )
+    restored, chunks = load(out, carry)  # the study it fits resumes
+    assert chunks == 3 and np.array_equal(restored["b"], carry["b"])
+  monkeypatch.setattr(engine, "_writer", lambda: {"tsoft_jax": this, "git_commit": "abc"})
+  engine.save_checkpoint(one, carry, 4)
+  with pytest.raises(engine.StudyMismatchError) as refused:
+    engine.load_checkpoint(one, other)
+  assert str(refused.value) == f"the checkpoint in {one} does not fit this study"
