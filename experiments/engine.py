@@ -937,13 +937,13 @@ def _noting_signals(numbers: Sequence[int]):
       signal.signal(number, handler)
 
 
-def _stop_requested(noted: list[int]) -> int | None:
-  """The signal that stops the study after this chunk, or None. With several processes it
-  is any process's (a collective, so every process stops after the same chunk)."""
-  signum = noted[0] if noted else 0
-  if jax.process_count() > 1:
-    signum = int(np.max(multihost_utils.process_allgather(np.int32(signum))))
-  return signum or None
+def _counts_and_stop(family: Family, carry: Any, noted: list[int]) -> tuple[Counts, int | None]:
+  """The study's counts after a chunk, and the signal that stops it there (or None). With
+  several processes both come from one collective: the signal is any process's, so every
+  process stops after the same chunk."""
+  signum = np.array([noted[0] if noted else 0], np.int32)  # this process's, gathered whole
+  progress, signums = host_view((family.progress(carry), signum))
+  return family.counts(progress), int(np.max(signums)) or None
 
 
 def run(
@@ -1008,7 +1008,7 @@ def run(
         _save(out_dir, family, carry, chunks + 1)
         chunks += 1  # after the save: an interruption names the checkpoint on disk
         saved = time.perf_counter()
-        counts = family.counts(host_view(family.progress(carry)))
+        counts, signum = _counts_and_stop(family, carry, signals)
         spent["chunks_s"] += tock - tick
         spent["checkpoints_s"] += saved - tock
         spent["progress_s"] += time.perf_counter() - saved
@@ -1016,7 +1016,7 @@ def run(
           counts.share, counts.items, counts.steps, first.share, first.steps,
           counts.slowest, first.slowest,
         )  # fmt: skip
-        if not counts.finished and (signum := _stop_requested(signals)) is not None:
+        if not counts.finished and signum is not None:
           raise Preempted(signum, chunks, out_dir)  # preemption: the chunk is saved
     except CheckpointWriteError as error:
       bar.close()

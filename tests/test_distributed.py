@@ -1,6 +1,7 @@
 """A study on several processes (jax.distributed, gloo on CPU): two local processes of one
-CPU device each write the CSVs of one process with two devices, byte for byte, and a study
-whose second process is killed ends with one line and resumes to the same CSVs."""
+CPU device each write the CSVs of one process with two devices, byte for byte; a study
+whose second process is killed ends with one line, one whose second process is preempted
+(SIGTERM) stops on both after the same chunk, and each resumes to the same CSVs."""
 
 import json
 import os
@@ -14,11 +15,11 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-# 20 episodes of 10 steps in chunks of 50 steps: 4 chunks, a checkpoint after each (orbax's
+# 40 episodes of 10 steps in chunks of 50 steps: 8 chunks, a checkpoint after each (orbax's
 # per-process checkpoint costs about a second).
 STUDY = [
   "run", "--task", "swingup", "--backend", "generalized", "--methods", "none,t-soft",
-  "--seeds", "2", "--episodes", "20", "--episode-length", "10", "--hidden-layers", "1",
+  "--seeds", "2", "--episodes", "40", "--episode-length", "10", "--hidden-layers", "1",
   "--hidden-units", "8", "--chunk-steps", "50", "--test-episodes", "2", "--quiet",
 ]  # fmt: skip
 CSVS = ("episodes.csv", "scores.csv")
@@ -48,6 +49,20 @@ def _two_processes(out: Path) -> list[subprocess.Popen]:
   return [_start(out, *topology, "--process-id", str(i)) for i in (1, 0)][::-1]
 
 
+def _steps(folder: Path) -> list[int]:
+  """The chunks whose orbax checkpoint is complete (a step folder is renamed to its number
+  when every process has written it)."""
+  if not folder.is_dir():
+    return []
+  return sorted(int(p.name) for p in folder.iterdir() if p.name.isdigit())
+
+
+def _wait_until(ready, timeout: float = 240) -> None:
+  deadline = time.time() + timeout
+  while time.time() < deadline and not ready():
+    time.sleep(0.1)
+
+
 def _finish(process: subprocess.Popen, timeout: float = 300) -> tuple[int, str, str]:
   out, err = process.communicate(timeout=timeout)
   return process.returncode, out, err
@@ -66,17 +81,15 @@ def test_two_processes_killed_and_resumed_write_one_process_csvs_byte_for_byte(
   one_process, tmp_path
 ):
   """Two processes of one device each; process 1 is killed (SIGKILL, its whole process
-  group: a lost node) after the first complete checkpoint. Process 0 ends in one line, and
-  the same two commands resume the study to the CSVs of one process with two devices, byte
-  for byte (the per-device programs are the same). One test for both: each launch compiles."""
+  group: a lost node) after the first complete checkpoint, and process 0 ends in one line.
+  The same two commands resume; process 1 alone is preempted (SIGTERM) once they have saved
+  a chunk, and both stop after the same chunk, saved, process 0 saying so in one line. The
+  same commands again finish the study with the CSVs of one process with two devices, byte
+  for byte (the per-device programs are the same). One test for all: each launch compiles."""
   out = tmp_path / "two"
   first, second = _two_processes(out)
   steps = out / "checkpoint.orbax"
-  deadline = time.time() + 240
-  while time.time() < deadline and not (steps.is_dir() and any(
-    p.name.isdigit() for p in steps.iterdir()
-  )):  # fmt: skip
-    time.sleep(0.2)
+  _wait_until(lambda: _steps(steps))
   os.killpg(second.pid, signal.SIGKILL)  # as a lost node: the command and its study
   killed = time.time()
   code, _, err = _finish(first, timeout=180)
@@ -91,6 +104,21 @@ def test_two_processes_killed_and_resumed_write_one_process_csvs_byte_for_byte(
   assert "start every process again with the same command to resume" in lines[-1]
   assert "Check failure stack trace" not in err and waited < 60
   _finish(second)
+  # The same command on both resumes; SIGTERM to process 1's command (which passes it on to
+  # its study) once the resumed study has saved a chunk of its own.
+  restored = _steps(steps)[-1]
+  first, second = _two_processes(out)
+  _wait_until(lambda: _steps(steps)[-1] > restored)
+  second.send_signal(signal.SIGTERM)
+  (code0, _, err0), (code1, out1, err1) = _finish(first), _finish(second)
+  assert (code0, code1) == (143, 143), (err0 + err1)[-3000:]
+  stopped = _steps(steps)[-1]
+  assert 8 > stopped > restored
+  assert err0.strip().splitlines()[-1] == (
+    f"stopped by SIGTERM: the checkpoint after chunk {stopped} is in {out}; run the same"
+    " command again to resume"
+  )
+  assert out1 == "" and "stopped by" not in err1 and "Traceback" not in err1
   # The same command on both processes resumes from the last complete checkpoint.
   (code0, out0, err0), (code1, out1, err1) = (_finish(p) for p in _two_processes(out))
   assert (code0, code1) == (0, 0), (err0 + err1)[-3000:]
@@ -100,7 +128,7 @@ def test_two_processes_killed_and_resumed_write_one_process_csvs_byte_for_byte(
   assert written["processes"] == 2 and written["earlier_runs"]
   assert out0.startswith("results: ") and f"{out}/summary.md" in out0  # no gloo line
   assert out1 == "" and "Traceback" not in err1  # process 1 prints nothing
-  assert sorted(p.name for p in steps.iterdir()) == ["3", "4"]  # the latest two chunks
+  assert sorted(p.name for p in steps.iterdir()) == ["7", "8"]  # the latest two chunks
 
 
 @pytest.mark.parametrize("command", ["run", "reproduce", "offpolicy", "selection"])
