@@ -538,8 +538,12 @@ def test_checkpoints_of_mjx_states_round_trip(tmp_path):
   restored, chunks = engine.load_checkpoint(tmp_path, fresh_template)
   assert chunks == 2
   np.testing.assert_array_equal(jax.tree.leaves(restored)[-1], jax.tree.leaves(carry)[-1])
-  with pytest.raises(engine.StudyMismatchError, match=r"written by tsoft_jax 0\.4 or earlier"):
+  with pytest.raises(engine.StudyMismatchError) as refused:
     engine.load_checkpoint(tmp_path, other)
+  assert str(refused.value).endswith(
+    "(it names no version: tsoft_jax 0.4 or an early 0.5 wrote it;"
+    f" this is {tsoft_jax.__version__})"
+  )
 
 
 def test_one_study_compares_two_rules_side_by_side_from_the_command_line(tmp_path):
