@@ -38,6 +38,7 @@ import functools
 import hashlib
 import json
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -60,6 +61,7 @@ from experiments.compat import installed_versions
 from experiments.config import CHECKPOINT_FILE, CONFIG_FILE
 
 SHARDED_CHECKPOINT_DIR = "checkpoint.orbax"  # several processes: one folder per chunk
+MANIFEST_FILE = "tsoft_manifest.json"  # in a chunk's folder: the SHA-256 of each of its files
 
 __all__ = [
   "CHECKPOINT_FILE",
@@ -735,6 +737,62 @@ def save_sharded_checkpoint(out_dir: Path, carry: Any, chunks: int) -> None:
     args=ocp.args.Composite(leaves=ocp.args.StandardSave(leaves), meta=ocp.args.JsonSave(meta)),
   )
   manager.wait_until_finished()
+  if is_primary():  # every process's files are in the step's folder once orbax finalised it
+    step = Path(out_dir) / SHARDED_CHECKPOINT_DIR / str(chunks)
+    atomic_write(step / MANIFEST_FILE, json.dumps(_file_digests(step), indent=0).encode())
+
+
+def _file_digests(step: Path) -> dict[str, str]:
+  """The SHA-256 of every file in a step's folder but the manifest, by relative path."""
+  files = sorted(f for f in step.rglob("*") if f.is_file() and f.name != MANIFEST_FILE)
+  return {str(f.relative_to(step)): hashlib.sha256(f.read_bytes()).hexdigest() for f in files}
+
+
+def _step_problem(step: Path) -> str | None:
+  """What is wrong with a step's files against its manifest, or None. A step without a
+  manifest (written before manifests, or killed between orbax's finalising and the
+  manifest) is used as it is."""
+  try:
+    recorded = json.loads((step / MANIFEST_FILE).read_text())
+  except FileNotFoundError:
+    return None
+  except (OSError, ValueError):
+    return "its manifest is unreadable"
+  found = _file_digests(step)
+  missing = sorted(set(recorded) - set(found))
+  if missing:
+    return f"{missing[0]} is missing"
+  changed = [name for name, digest in recorded.items() if found[name] != digest]
+  return f"{changed[0]} does not match its SHA-256" if changed else None
+
+
+def _usable_sharded_step(out_dir: Path) -> int:
+  """The latest complete step whose files match their manifest. A damaged latest one is
+  named in one line and removed, and the previous one used; with none usable, one line
+  says how to start over. Every process reads the same files, so all decide alike."""
+  folder = Path(out_dir) / SHARDED_CHECKPOINT_DIR
+  steps, problems = _sharded_steps(out_dir), []
+  for step in reversed(steps):
+    problem = _step_problem(folder / str(step))
+    if problem is None:
+      break
+    problems.append(f"the checkpoint {folder / str(step)} is unusable ({problem})")
+  else:
+    raise StudyMismatchError(
+      f"{' and '.join(problems) or f'no checkpoint in {out_dir}'}, and no usable earlier one"
+      f" is kept: to start the study over, delete {folder}, or use another --out folder"
+    )
+  if problems:
+    if jax.process_count() > 1:
+      _wait_for_every_process("checked the checkpoints")  # before any of them is removed
+    if is_primary():
+      print(f"{'; '.join(problems)}; resuming from the previous one, {folder / str(step)}"
+            f" (chunk {step})", file=sys.stderr)  # fmt: skip
+      for bad in steps[steps.index(step) + 1 :]:  # so that the study can write them again
+        shutil.rmtree(folder / str(bad))
+    if jax.process_count() > 1:
+      _wait_for_every_process("removed the damaged checkpoints")
+  return step
 
 
 def load_sharded_checkpoint(
@@ -745,9 +803,9 @@ def load_sharded_checkpoint(
   naming both topologies (the agents' split over the devices would differ)."""
   import orbax.checkpoint as ocp
 
-  steps = _sharded_steps(out_dir)
+  step = _usable_sharded_step(out_dir)
   manager = _manager(out_dir)
-  meta = manager.restore(steps[-1], args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
+  meta = manager.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
   written = {k: meta.get(k) for k in ("processes", "devices")}
   if written != _topology():
     raise StudyMismatchError(
@@ -763,7 +821,7 @@ def load_sharded_checkpoint(
     if np.prod(leaf.shape)
   }
   restored = manager.restore(
-    steps[-1], args=ocp.args.Composite(leaves=ocp.args.StandardRestore(abstract))
+    step, args=ocp.args.Composite(leaves=ocp.args.StandardRestore(abstract))
   )["leaves"]
 
   def empty(leaf):

@@ -703,3 +703,46 @@ def test_a_checkpoint_that_does_not_fit_names_the_versions_that_wrote_and_read_i
   with pytest.raises(engine.StudyMismatchError) as refused:
     engine.load_checkpoint(one, other)
   assert str(refused.value) == f"the checkpoint in {one} does not fit this study"
+
+
+def test_a_damaged_orbax_checkpoint_falls_back_to_the_previous_step(tmp_path, capsys):
+  """The checkpoints of several processes (here written and read by one process) carry a
+  manifest of their files' SHA-256: a damaged latest step is named in one line, removed,
+  and the previous one restored; with none usable, one line says how to start over."""
+  import jax.numpy as jnp
+
+  sharding = engine.agent_sharding(4)
+  out = tmp_path / "study"
+  folder = out / engine.SHARDED_CHECKPOINT_DIR
+  for chunks in (3, 4):
+    carry = {"a": jnp.arange(4.0) + chunks, "b": jnp.full((4, 3), float(chunks))}
+    engine.save_sharded_checkpoint(out, carry, chunks)
+  assert (folder / "4" / engine.MANIFEST_FILE).is_file()
+  restored, chunks = engine.load_sharded_checkpoint(out, carry, sharding)
+  assert chunks == 4 and capsys.readouterr().err == ""
+
+  def damage(step: str) -> str:
+    # A data file of process 0's arrays (orbax's OCDBT store).
+    files = (folder / step / "leaves" / "ocdbt.process_0" / "d").iterdir()
+    name = max(files, key=lambda f: f.stat().st_size)
+    data = bytearray(name.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    name.write_bytes(bytes(data))
+    return str(name.relative_to(folder / step))
+
+  damaged = damage("4")
+  restored, chunks = engine.load_sharded_checkpoint(out, carry, sharding)
+  assert chunks == 3 and np.array_equal(restored["b"], np.full((4, 3), 3.0))
+  assert capsys.readouterr().err.strip() == (
+    f"the checkpoint {folder / '4'} is unusable ({damaged} does not match its SHA-256);"
+    f" resuming from the previous one, {folder / '3'} (chunk 3)"
+  )
+  assert sorted(p.name for p in folder.iterdir() if p.name.isdigit()) == ["3"]
+  engine.save_sharded_checkpoint(out, carry, 4)  # the study writes its chunk 4 again
+  damage("3"), damage("4")
+  with pytest.raises(engine.StudyMismatchError) as refused:
+    engine.load_sharded_checkpoint(out, carry, sharding)
+  assert str(refused.value).endswith(
+    f"and no usable earlier one is kept: to start the study over, delete {folder}, or use"
+    " another --out folder"
+  )
