@@ -421,7 +421,8 @@ def exclusive(out_dir: Path):
   without flock. So on a filesystem shared between hosts a second launch from any host is
   refused, and a lock left by a lost host is deleted by hand. The folder is created first (a
   folder that cannot be created raises `ValueError` naming it). The lock is removed when the
-  block ends, however it ends.
+  block ends, however it ends. A folder where the lock cannot be written raises `ValueError`
+  naming it.
   """
   out_dir = Path(out_dir)
   if not is_primary():
@@ -471,7 +472,11 @@ def _take_lock(path: Path, mine: dict) -> int | None:
   if holder and (holder.get("host"), holder.get("pid")) == (mine["host"], mine["pid"]):
     return None
   for _ in range(3):  # again if the file was removed between our open and our flock
-    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+      fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as error:  # a read-only or foreign folder: nothing can be written there
+      reason = error.strerror
+      raise ValueError(f"cannot write in the output folder {path.parent}: {reason}") from None
     try:
       fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:

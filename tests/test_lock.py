@@ -1,6 +1,8 @@
 """One writer per output folder (`engine.exclusive`): of launches that start together on a
-folder with a stale lock, exactly one takes it; a holder's death frees it."""
+folder with a stale lock, exactly one takes it; a holder's death frees it; a folder that
+takes no file is one line."""
 
+import errno
 import json
 import os
 import signal
@@ -79,3 +81,34 @@ def test_a_killed_holder_leaves_a_lock_the_next_launch_takes_over(tmp_path):
   stdout, stderr = third.communicate(timeout=60)
   assert stdout.strip() == "held", stderr
   assert f"its holder, PID {holder.pid}" in stderr and "is gone from this host" in stderr
+
+
+def test_a_folder_that_cannot_be_written_is_one_line_and_exit_2(tmp_path, monkeypatch, capsys):
+  """An output folder that exists but takes no file: a read-only tmpfs where this process
+  may mount one, else EROFS injected at the lock's open. One line, exit 2, before anything
+  compiles."""
+  from experiments import __main__ as cli
+  from experiments import engine
+
+  folder = tmp_path / "read-only"
+  folder.mkdir()
+  mount = ["mount", "-t", "tmpfs", "-o", "ro,size=64k", "tmpfs", str(folder)]
+  mounted = subprocess.run(mount, capture_output=True).returncode == 0
+  if not mounted:
+    real_open = os.open
+
+    def read_only_open(path, flags, *args):
+      if str(path).startswith(str(folder)):
+        raise OSError(errno.EROFS, os.strerror(errno.EROFS))
+      return real_open(path, flags, *args)
+
+    monkeypatch.setattr(engine.os, "open", read_only_open)
+  try:
+    argv = ["run", "--task", "swingup", "--episodes", "2", "--quiet", "--out", str(folder)]
+    assert cli.main(argv) == 2
+    assert capsys.readouterr().err.strip() == (
+      f"error: cannot write in the output folder {folder}: Read-only file system"
+    )
+  finally:
+    if mounted:
+      subprocess.run(["umount", "-l", str(folder)], capture_output=True)
