@@ -12,9 +12,10 @@ _SESSION_CACHE: list[str] = []
 # - LLVM's expensive optimisation passes off: 1.5x faster compiles (the one-device reference
 #   run: 38 s against 57.5 s, compile included), bit-for-bit the default's numbers (every
 #   field of tests/reference_run.py's 300 steps, 2026-12-20; the sharded run's too).
-# - XLA:CPU's loop emitters instead of its fusion emitters: the chunk program of the CLI's
-#   tiny study compiles in 10 s against 21 s, and five of the largest tests took 125 s
-#   against 178 s, their run time unchanged (2026-12-21). Not bit-for-bit the default's: the
+# - XLA:CPU's loop emitters instead of its fusion emitters: the CLI's tiny study (TINY in
+#   test_study.py) compiles in 23-24 s against 29-30 s (`timing.compile_s` in config.json,
+#   two runs each), and five of the largest tests took 125 s against 178 s, their run time
+#   unchanged (2026-12-21). Not bit-for-bit the default's: the
 #   reference run's sums move by up to 5.6e-6 relative (its tests allow 5e-6 against the
 #   recording; they pass). Every comparison within the suite runs under the same flags.
 # The subprocesses the tests start inherit them, beside the CLI's own flags.
