@@ -9,8 +9,8 @@ the agent-steps/s of each and their ratio, and the extra time per chunk of the t
 what its cross-process traffic costs beyond the one-process run. A second table splits each
 run's chunk into its parts (the engine's timing): running the chunk's program (on two
 processes: with the step's "did any episode end" through gloo), writing the checkpoint (on two
-processes: each its own shard, orbax) and gathering the progress counters. The CSVs of the two
-runs are compared byte for byte.
+processes: each its own shards, a file each) and gathering the progress counters. The CSVs
+of the two runs are compared byte for byte.
 """
 
 from __future__ import annotations

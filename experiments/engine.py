@@ -21,7 +21,7 @@ over the global mesh of every process's devices, each process places only its ow
 inputs and no step exchanges anything between processes (`per_device`), the host reads per
 chunk only the few per-agent counters `Family.progress` names (gathered to every process,
 so all of them decide together when the study ends), each process saves and restores its
-own agents' shard (orbax-checkpoint), and process 0 alone
+own agents' shards (a file each, `save_sharded_checkpoint`), and process 0 alone
 writes config.json, the results and the progress line.
 
 The engine knows nothing of any agent: a new family is a new `Family`, a new rule for all
@@ -60,8 +60,8 @@ import tsoft_jax
 from experiments.compat import installed_versions
 from experiments.config import CHECKPOINT_FILE, CONFIG_FILE
 
-SHARDED_CHECKPOINT_DIR = "checkpoint.orbax"  # several processes: one folder per chunk
-MANIFEST_FILE = "tsoft_manifest.json"  # in a chunk's folder: the SHA-256 of each of its files
+SHARDED_CHECKPOINT_DIR = "checkpoint.shards"  # several processes: a folder per chunk, a file each
+ORBAX_CHECKPOINT_DIR = "checkpoint.orbax"  # what early 0.5.0.dev0 checkouts wrote instead: refused
 
 __all__ = [
   "CHECKPOINT_FILE",
@@ -516,6 +516,7 @@ def has_checkpoint(out_dir: Path) -> bool:
     (out_dir / CHECKPOINT_FILE).exists()
     or (out_dir / PREVIOUS_CHECKPOINT_FILE).exists()
     or bool(_sharded_steps(out_dir))
+    or bool(_sharded_steps(out_dir, ORBAX_CHECKPOINT_DIR))  # refused by name on resume
   )
 
 
@@ -563,6 +564,21 @@ def _writer() -> dict:
   return {"tsoft_jax": tsoft_jax.__version__, "git_commit": source_revision()["git_commit"]}
 
 
+def _sealed(state: dict) -> bytes:
+  """A checkpoint file's bytes: `state` with its SHA-256 and the code that wrote it."""
+  payload = serialization.msgpack_serialize(state)
+  return serialization.msgpack_serialize(
+    {"sha256": hashlib.sha256(payload).hexdigest(), "written_by": _writer(), "payload": payload}
+  )
+
+
+def _write_checked(path: Path, data: bytes) -> None:
+  """Writes and syncs `data`, then reads it back: an OSError if any of it failed."""
+  _write_synced(path, data)
+  if path.read_bytes() != data:  # what was written reads back whole
+    raise OSError(0, "it did not read back as written")
+
+
 def save_checkpoint(out_dir: Path, carry: Any, chunks: int) -> None:
   """Writes the carry's leaves (any pytree: Brax and MJX states included), with a SHA-256
   of them and the code that wrote them, to a temporary file; reads it back and compares;
@@ -577,16 +593,11 @@ def save_checkpoint(out_dir: Path, carry: Any, chunks: int) -> None:
     "paths": _leaf_paths(carry),
     "chunks": chunks,
   }
-  payload = serialization.msgpack_serialize(state)
-  data = serialization.msgpack_serialize(
-    {"sha256": hashlib.sha256(payload).hexdigest(), "written_by": _writer(), "payload": payload}
-  )
+  data = _sealed(state)
   path = out_dir / CHECKPOINT_FILE
   tmp = path.with_suffix(path.suffix + ".tmp")
   try:
-    _write_synced(tmp, data)
-    if tmp.read_bytes() != data:  # what was written reads back whole
-      raise OSError(0, "it did not read back as written")
+    _write_checked(tmp, data)
   except OSError as error:
     tmp.unlink(missing_ok=True)
     reason = error.strerror or str(error)
@@ -702,22 +713,13 @@ def load_checkpoint(
   return carry, int(state["chunks"])
 
 
-def _sharded_steps(out_dir: Path) -> list[int]:
-  """The chunks whose sharded checkpoint is complete (orbax renames a step's folder to its
-  number when every process has written it; an unfinished one keeps a temporary name)."""
-  folder = Path(out_dir) / SHARDED_CHECKPOINT_DIR
+def _sharded_steps(out_dir: Path, name: str = SHARDED_CHECKPOINT_DIR) -> list[int]:
+  """The chunks whose sharded checkpoint is complete: process 0 renames a chunk's folder
+  from `<chunk>.tmp` to its number once every process has written its file."""
+  folder = Path(out_dir) / name
   if not folder.is_dir():
     return []
   return sorted(int(p.name) for p in folder.iterdir() if p.name.isdigit())
-
-
-def _manager(out_dir: Path):
-  import orbax.checkpoint as ocp
-
-  options = ocp.CheckpointManagerOptions(
-    max_to_keep=2, enable_async_checkpointing=False, create=True
-  )  # the latest chunk and the one before it
-  return ocp.CheckpointManager((Path(out_dir) / SHARDED_CHECKPOINT_DIR).absolute(), options=options)
 
 
 def _topology() -> dict:
@@ -728,117 +730,185 @@ def _topology_text(topology: dict) -> str:
   return f"{topology['processes']} process(es) with {topology['devices']} device(s) in all"
 
 
+def _shard_file(step: Path, process: int) -> Path:
+  return step / f"process_{process}.msgpack"
+
+
+def _block_key(index: tuple, shape: tuple) -> str:
+  """Where a shard lies in its array, as text (msgpack's keys): `start:stop` per axis."""
+  places = zip(index, shape, strict=True)
+  return ",".join(f"{s.start or 0}:{n if s.stop is None else s.stop}" for s, n in places)
+
+
+def _local_blocks(leaf: jax.Array) -> dict[str, np.ndarray]:
+  """This process's shards of `leaf` by their place (a replicated one once)."""
+  return {_block_key(s.index, leaf.shape): np.asarray(s.data) for s in leaf.addressable_shards}
+
+
+def _every_process(code: int, name: str) -> list[int]:
+  """Every process's `code`, in process order. A coordinator barrier first: a process may
+  take longer than gloo's 30 s for its first collective to write its file."""
+  if jax.process_count() == 1:
+    return [code]
+  _wait_for_every_process(name)
+  return [int(c) for c in host_view(np.array([code], np.int32))]
+
+
 def save_sharded_checkpoint(out_dir: Path, carry: Any, chunks: int) -> None:
-  """Several processes: each writes its own agents' shard of the carry (orbax-checkpoint;
-  nothing is gathered), with the structure and the topology that wrote it. Collective."""
-  import orbax.checkpoint as ocp
+  """Several processes: each writes its own agents' shards of the carry, nothing gathered,
+  to `checkpoint.shards/<chunk>.tmp/process_<i>.msgpack` (with a SHA-256 and the code that
+  wrote it, read back once synced), process 0 beside them `step.json` (the structure and
+  the topology). Then every process says whether its write succeeded (a collective, which
+  each one reaches whether it failed or not), and process 0 renames the folder to
+  `<chunk>`, keeping the one before it. Collective.
 
-  # orbax refuses empty arrays (MJX states hold some: no contacts); they are rebuilt on load.
-  leaves = {str(i): leaf for i, leaf in enumerate(jax.tree.leaves(carry)) if leaf.size}
-  meta = {"paths": _leaf_paths(carry), "chunks": chunks, "written_by": _writer(), **_topology()}
-  manager = _manager(out_dir)
-  manager.save(
-    chunks,
-    args=ocp.args.Composite(leaves=ocp.args.StandardSave(leaves), meta=ocp.args.JsonSave(meta)),
-  )
-  manager.wait_until_finished()
-  if is_primary():  # every process's files are in the step's folder once orbax finalised it
-    step = Path(out_dir) / SHARDED_CHECKPOINT_DIR / str(chunks)
-    atomic_write(step / MANIFEST_FILE, json.dumps(_file_digests(step), indent=0).encode())
-
-
-def _file_digests(step: Path) -> dict[str, str]:
-  """The SHA-256 of every file in a step's folder but the manifest, by relative path."""
-  files = sorted(f for f in step.rglob("*") if f.is_file() and f.name != MANIFEST_FILE)
-  return {str(f.relative_to(step)): hashlib.sha256(f.read_bytes()).hexdigest() for f in files}
-
-
-def _step_problem(step: Path) -> str | None:
-  """What is wrong with a step's files against its manifest, or None. A step without a
-  manifest (written before manifests, or killed between orbax's finalising and the
-  manifest) is used as it is."""
+  A write that fails in any process (a full disk) leaves the earlier chunks' folders as they
+  were, and every process raises `CheckpointWriteError` with the same line, naming the
+  process and the cause: the study stops on all of them together, none left waiting.
+  """
+  folder = Path(out_dir) / SHARDED_CHECKPOINT_DIR
+  pending, me = folder / f"{chunks}.tmp", jax.process_index()
+  leaves = jax.tree.leaves(carry)
+  state = {"leaves": {str(i): _local_blocks(leaf) for i, leaf in enumerate(leaves)}}
+  step = {"paths": _leaf_paths(carry), "chunks": chunks, "written_by": _writer(), **_topology()}
+  files = [(_shard_file(pending, me), _sealed(state))]
+  if me == 0:
+    files.append((pending / STEP_FILE, json.dumps(step, indent=0).encode()))
+  code, begun = 0, []
   try:
-    recorded = json.loads((step / MANIFEST_FILE).read_text())
-  except FileNotFoundError:
-    return None
-  except (OSError, ValueError):
-    return "its manifest is unreadable"
-  found = _file_digests(step)
-  missing = sorted(set(recorded) - set(found))
-  if missing:
-    return f"{missing[0]} is missing"
-  changed = [name for name, digest in recorded.items() if found[name] != digest]
-  return f"{changed[0]} does not match its SHA-256" if changed else None
+    pending.mkdir(parents=True, exist_ok=True)
+    for path, data in files:
+      begun.append(path.with_suffix(path.suffix + ".tmp"))
+      _write_checked(begun[-1], data)
+      os.replace(begun[-1], path)
+  except OSError as error:
+    code = error.errno or -1  # -1: it did not read back as written
+    for tmp in begun:
+      with contextlib.suppress(OSError):
+        tmp.unlink(missing_ok=True)
+  codes = _every_process(code, f"wrote chunk {chunks}")
+  failed = [(process, c) for process, c in enumerate(codes) if c]
+  if failed:
+    if me == 0:
+      shutil.rmtree(pending, ignore_errors=True)
+    c = failed[0][1]
+    reason = os.strerror(c) if c > 0 else "it did not read back as written"
+    named = ", ".join(str(process) for process, _ in failed)
+    who = "" if len(codes) == 1 else f"process{'es' if len(failed) > 1 else ''} {named}: "
+    kept = f"the checkpoint after chunk {chunks - 1} is kept" if chunks > 1 else "none was kept"
+    raise CheckpointWriteError(
+      f"could not write the checkpoint after chunk {chunks} to {folder} ({who}{reason});"
+      f" {kept}: free space (or fix the folder) and run the same command again on every"
+      " process to resume"
+    )
+  if me == 0:
+    final = folder / str(chunks)
+    if final.exists():  # a chunk written again after a fall back from a damaged one
+      shutil.rmtree(final)
+    os.replace(pending, final)
+    for old in _sharded_steps(out_dir)[:-2]:  # the latest chunk and the one before it
+      shutil.rmtree(folder / str(old), ignore_errors=True)
+    for stale in folder.glob("*.tmp"):  # chunks a killed run had begun
+      shutil.rmtree(stale, ignore_errors=True)
 
 
-def _usable_sharded_step(out_dir: Path) -> int:
-  """The latest complete step whose files match their manifest. A damaged latest one is
-  named in one line and removed, and the previous one used; with none usable, one line
-  says how to start over. Every process reads the same files, so all decide alike."""
+STEP_FILE = "step.json"  # in a chunk's folder: the structure, the topology, the writer
+_SHARD_PROBLEMS = {1: "is missing", 2: "cannot be read", 3: "does not match its checksum"}
+
+
+def _shard_problem(step: Path) -> tuple[int, dict | None]:
+  """This process's file in a step: (0, its state), or (a `_SHARD_PROBLEMS` code, None)."""
+  path = _shard_file(step, jax.process_index())
+  if not path.is_file():
+    return 1, None
+  try:
+    return 0, _read_checkpoint(path)
+  except CorruptCheckpointError as error:
+    return (3 if "checksum" in str(error) else 2), None
+
+
+def _usable_sharded_step(out_dir: Path, template: Any) -> tuple[dict, dict]:
+  """The latest complete step whose files are whole, as (its step.json, this process's
+  state). Every process checks its own file and they agree by a collective, so all decide
+  alike. A damaged latest step is named in one line and removed, and the previous one
+  used; with none usable, one line says how to start over. A step of another topology or
+  another study is refused (no fall back: the earlier one is of the same)."""
   folder = Path(out_dir) / SHARDED_CHECKPOINT_DIR
   steps, problems = _sharded_steps(out_dir), []
-  for step in reversed(steps):
-    problem = _step_problem(folder / str(step))
-    if problem is None:
+  for chosen in reversed(steps):
+    step = folder / str(chosen)
+    try:
+      meta = json.loads((step / STEP_FILE).read_text())
+    except (OSError, ValueError):  # every process reads the same file: the same decision
+      problems.append(f"the checkpoint {step} is unusable ({STEP_FILE} cannot be read)")
+      continue
+    written = {k: meta.get(k) for k in ("processes", "devices")}
+    if written != _topology():
+      raise StudyMismatchError(
+        f"the checkpoint in {out_dir} was written by {_topology_text(written)}; this run has"
+        f" {_topology_text(_topology())}: run it on the same topology, or use another --out"
+      )
+    if meta.get("paths") != _leaf_paths(template):
+      raise _misfit(out_dir, meta)
+    code, state = _shard_problem(step)
+    codes = _every_process(code, f"read chunk {chosen}")
+    bad = next(((p, c) for p, c in enumerate(codes) if c), None)
+    if bad is None:
       break
-    problems.append(f"the checkpoint {folder / str(step)} is unusable ({problem})")
+    name = _shard_file(step, bad[0]).name
+    problems.append(f"the checkpoint {step} is unusable ({name} {_SHARD_PROBLEMS[bad[1]]})")
   else:
     raise StudyMismatchError(
       f"{' and '.join(problems) or f'no checkpoint in {out_dir}'}, and no usable earlier one"
       f" is kept: to start the study over, delete {folder}, or use another --out folder"
     )
   if problems:
-    if jax.process_count() > 1:
-      _wait_for_every_process("checked the checkpoints")  # before any of them is removed
     if is_primary():
-      print(f"{'; '.join(problems)}; resuming from the previous one, {folder / str(step)}"
-            f" (chunk {step})", file=sys.stderr)  # fmt: skip
-      for bad in steps[steps.index(step) + 1 :]:  # so that the study can write them again
-        shutil.rmtree(folder / str(bad))
+      print(f"{'; '.join(problems)}; resuming from the previous one, {step} (chunk {chosen})",
+            file=sys.stderr)  # fmt: skip
+      for later in steps[steps.index(chosen) + 1 :]:  # so that the study can write them again
+        shutil.rmtree(folder / str(later))
     if jax.process_count() > 1:
       _wait_for_every_process("removed the damaged checkpoints")
-  return step
+  return meta, state
 
 
 def load_sharded_checkpoint(
   out_dir: Path, template: Any, sharding: NamedSharding
 ) -> tuple[Any, int]:
-  """Restores the latest complete sharded checkpoint, each process its own agents' shard.
+  """Restores the latest complete sharded checkpoint, each process its own agents' shards.
   A checkpoint of another study, or written by another topology, is refused with one line
-  naming both topologies (the agents' split over the devices would differ)."""
-  import orbax.checkpoint as ocp
-
-  step = _usable_sharded_step(out_dir)
-  manager = _manager(out_dir)
-  meta = manager.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
-  written = {k: meta.get(k) for k in ("processes", "devices")}
-  if written != _topology():
-    raise StudyMismatchError(
-      f"the checkpoint in {out_dir} was written by {_topology_text(written)}; this run has"
-      f" {_topology_text(_topology())}: run it on the same topology, or use another --out"
-    )
-  if meta["paths"] != _leaf_paths(template):
-    raise _misfit(out_dir, meta)
+  naming both (the agents' split over the devices would differ)."""
+  meta, state = _usable_sharded_step(out_dir, template)
   leaves, treedef = jax.tree.flatten(template)
-  abstract = {
-    str(i): jax.ShapeDtypeStruct(leaf.shape, leaf.dtype, sharding=sharding)
-    for i, leaf in enumerate(leaves)
-    if np.prod(leaf.shape)
-  }
-  restored = manager.restore(
-    step, args=ocp.args.Composite(leaves=ocp.args.StandardRestore(abstract))
-  )["leaves"]
+  stored = state["leaves"]
+  if len(stored) != len(leaves):
+    raise _misfit(out_dir, meta)
 
-  def empty(leaf):
-    zeros = np.zeros(leaf.shape, leaf.dtype)
-    return jax.make_array_from_callback(leaf.shape, sharding, lambda index: zeros[index])
+  def restore(i: int, leaf) -> jax.Array:
+    blocks = stored[str(i)]
 
-  carry = [restored[str(i)] if str(i) in abstract else empty(leaf) for i, leaf in enumerate(leaves)]
+    def block(index):
+      data = blocks.get(_block_key(index, leaf.shape))
+      if data is None or data.dtype != np.dtype(leaf.dtype):
+        raise _misfit(out_dir, meta)
+      return data
+
+    return jax.make_array_from_callback(leaf.shape, sharding, block)
+
+  carry = [restore(i, leaf) for i, leaf in enumerate(leaves)]
   return jax.tree.unflatten(treedef, carry), int(meta["chunks"])
 
 
 def _restore(out_dir: Path, family: Family, template: Any, sharding: NamedSharding):
   """The checkpoint in `out_dir` as a carry on the devices, and its chunk count."""
+  if _sharded_steps(out_dir, ORBAX_CHECKPOINT_DIR) and not _sharded_steps(out_dir):
+    raise StudyMismatchError(
+      f"the checkpoint in {out_dir} is in orbax's format ({ORBAX_CHECKPOINT_DIR}), which"
+      " only early tsoft_jax 0.5.0.dev0 checkouts wrote: resume it with the checkout that"
+      f" wrote it (config.json names its commit), or delete {out_dir / ORBAX_CHECKPOINT_DIR}"
+      " to start over"
+    )
   sharded = bool(_sharded_steps(out_dir))
   if sharded != (jax.process_count() > 1):
     written = "several processes" if sharded else "one process"

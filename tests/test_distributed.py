@@ -1,7 +1,8 @@
 """A study on several processes (jax.distributed, gloo on CPU): two local processes of one
 CPU device each write the CSVs of one process with two devices, byte for byte; a study
 whose second process is killed ends with one line, one whose second process is preempted
-(SIGTERM) stops on both after the same chunk, and each resumes to the same CSVs."""
+(SIGTERM) stops on both after the same chunk, one whose second process finds its disk full
+stops on both in one line, and each resumes to the same CSVs."""
 
 import json
 import os
@@ -15,8 +16,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-# 40 episodes of 10 steps in chunks of 50 steps: 8 chunks, a checkpoint after each (orbax's
-# per-process checkpoint costs about a second).
+# 40 episodes of 10 steps in chunks of 50 steps: 8 chunks, a checkpoint after each.
 STUDY = [
   "run", "--task", "swingup", "--backend", "generalized", "--methods", "none,t-soft",
   "--seeds", "2", "--episodes", "40", "--episode-length", "10", "--hidden-layers", "1",
@@ -31,11 +31,30 @@ def _free_port() -> int:
     return s.getsockname()[1]
 
 
-def _start(out: Path, *extra: str) -> subprocess.Popen:
+# Started with `site` on PYTHONPATH, process 1's checkpoint write of the chunk that the
+# file `full` beside it names fails for want of space (ENOSPC at the fsync).
+FULL_DISK_HOOK = """
+import errno, os
+_full = os.path.join(os.path.dirname(__file__), "full")
+if b"--process-id\\x001\\x00" in open("/proc/self/cmdline", "rb").read():
+  _fsync = os.fsync
+  def fsync(fd):
+    path = os.readlink(f"/proc/self/fd/{fd}")
+    chunk = open(_full).read().strip()
+    if path.endswith(f"/{chunk}.tmp/process_1.msgpack.tmp"):
+      raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+    _fsync(fd)
+  os.fsync = fsync
+"""
+
+
+def _start(out: Path, *extra: str, site: Path | None = None) -> subprocess.Popen:
   # The suite's XLA flags (tests/conftest.py: faster compiles) and the CLI's, which it adds
   # to them: every launch compiles, and the bytes are compared between launches under the
   # same flags.
   env = dict(os.environ, JAX_PLATFORMS="cpu")
+  if site is not None:
+    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(site), env.get("PYTHONPATH")]))
   return subprocess.Popen(
     [sys.executable, "-m", "experiments", *STUDY, "--out", str(out), *extra],
     cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -43,15 +62,15 @@ def _start(out: Path, *extra: str) -> subprocess.Popen:
   )  # fmt: skip
 
 
-def _two_processes(out: Path) -> list[subprocess.Popen]:
+def _two_processes(out: Path, site: Path | None = None) -> list[subprocess.Popen]:
   topology = ["--cpu-devices", "1", "--coordinator", f"localhost:{_free_port()}",
               "--num-processes", "2", "--heartbeat-timeout", "5"]  # fmt: skip
-  return [_start(out, *topology, "--process-id", str(i)) for i in (1, 0)][::-1]
+  return [_start(out, *topology, "--process-id", str(i), site=site) for i in (1, 0)][::-1]
 
 
 def _steps(folder: Path) -> list[int]:
-  """The chunks whose orbax checkpoint is complete (a step folder is renamed to its number
-  when every process has written it)."""
+  """The chunks whose checkpoint is complete (a chunk's folder is renamed to its number
+  when every process has written its file)."""
   if not folder.is_dir():
     return []
   return sorted(int(p.name) for p in folder.iterdir() if p.name.isdigit())
@@ -83,12 +102,14 @@ def test_two_processes_killed_and_resumed_write_one_process_csvs_byte_for_byte(
   """Two processes of one device each; process 1 is killed (SIGKILL, its whole process
   group: a lost node) after the first complete checkpoint, and process 0 ends in one line.
   The same two commands resume; process 1 alone is preempted (SIGTERM) once they have saved
-  a chunk, and both stop after the same chunk, saved, process 0 saying so in one line. The
-  same commands again finish the study with the CSVs of one process with two devices, byte
-  for byte (the per-device programs are the same). One test for all: each launch compiles."""
+  a chunk, and both stop after the same chunk, saved, process 0 saying so in one line.
+  Resumed, process 1's disk fills (ENOSPC injected at its writes' fsync: a real full disk
+  would fail both), and both stop in the same line, the chunk before kept. The same
+  commands again finish the study with the CSVs of one process with two devices, byte for
+  byte (the per-device programs are the same). One test for all: each launch compiles."""
   out = tmp_path / "two"
   first, second = _two_processes(out)
-  steps = out / "checkpoint.orbax"
+  steps = out / "checkpoint.shards"
   _wait_until(lambda: _steps(steps))
   os.killpg(second.pid, signal.SIGKILL)  # as a lost node: the command and its study
   killed = time.time()
@@ -113,12 +134,30 @@ def test_two_processes_killed_and_resumed_write_one_process_csvs_byte_for_byte(
   (code0, _, err0), (code1, out1, err1) = _finish(first), _finish(second)
   assert (code0, code1) == (143, 143), (err0 + err1)[-3000:]
   stopped = _steps(steps)[-1]
-  assert 8 > stopped > restored
+  assert 7 > stopped > restored  # two chunks left for the full disk
   assert err0.strip().splitlines()[-1] == (
     f"stopped by SIGTERM: the checkpoint after chunk {stopped} is in {out}; run the same"
     " command again to resume"
   )
   assert out1 == "" and "stopped by" not in err1 and "Traceback" not in err1
+  # Resumed again, process 1's disk is full for the second chunk it saves (injected): both
+  # stop there in the same line, none waits for the other, the chunk before is kept and
+  # nothing half written is left.
+  site = tmp_path / "site"
+  site.mkdir()
+  (site / "sitecustomize.py").write_text(FULL_DISK_HOOK)
+  kept = stopped + 1
+  (site / "full").write_text(str(kept + 1))
+  (code0, _, err0), (code1, _, err1) = (_finish(p) for p in _two_processes(out, site))
+  assert (code0, code1) == (1, 1), (err0 + err1)[-3000:]
+  line = (
+    f"error: could not write the checkpoint after chunk {kept + 1} to {steps} (process 1: No"
+    f" space left on device); the checkpoint after chunk {kept} is kept: free space (or fix"
+    " the folder) and run the same command again on every process to resume"
+  )
+  assert err0.strip().splitlines()[-1] == line and err1.strip().splitlines()[-1] == line
+  assert "Traceback" not in err0 + err1 and "Check failure" not in err0 + err1
+  assert sorted(p.name for p in steps.iterdir()) == [str(kept - 1), str(kept)]
   # The same command on both processes resumes from the last complete checkpoint.
   (code0, out0, err0), (code1, out1, err1) = (_finish(p) for p in _two_processes(out))
   assert (code0, code1) == (0, 0), (err0 + err1)[-3000:]

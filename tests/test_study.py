@@ -657,15 +657,22 @@ def test_progress_extrapolates_the_slowest_agent_not_the_mean():
 
 
 def test_a_checkpoint_of_several_processes_is_refused_on_one(tmp_path, capsys):
-  """A folder checkpointed by a study on several processes (`checkpoint.orbax/<chunk>`)
-  resumes only on several: one process refuses it in one line naming both topologies."""
+  """A folder checkpointed by a study on several processes (`checkpoint.shards/<chunk>`)
+  resumes only on several: one process refuses it in one line naming both topologies. A
+  folder in the orbax format of early 0.5.0.dev0 checkouts is refused by name."""
   out = tmp_path / "study"
   study.run_study(tiny_config(), out, max_chunks=1, progress=False)
   (out / "checkpoint.msgpack").unlink()
   (out / "checkpoint.orbax" / "1").mkdir(parents=True)
   assert cli.main(["run", *TINY, "--out", str(out)]) == 2
-  error = capsys.readouterr().err.strip()
-  assert error == (
+  assert capsys.readouterr().err.strip() == (
+    f"error: the checkpoint in {out} is in orbax's format (checkpoint.orbax), which only early"
+    " tsoft_jax 0.5.0.dev0 checkouts wrote: resume it with the checkout that wrote it"
+    f" (config.json names its commit), or delete {out / 'checkpoint.orbax'} to start over"
+  )
+  (out / "checkpoint.shards" / "1").mkdir(parents=True)
+  assert cli.main(["run", *TINY, "--out", str(out)]) == 2
+  assert capsys.readouterr().err.strip() == (
     f"error: the checkpoint in {out} was written by several processes; this run has"
     " 1 process(es) with 1 device(s) in all: run it on the same topology, or use another --out"
   )
@@ -674,8 +681,8 @@ def test_a_checkpoint_of_several_processes_is_refused_on_one(tmp_path, capsys):
 def test_a_checkpoint_that_does_not_fit_names_the_versions_that_wrote_and_read_it(
   tmp_path, monkeypatch
 ):
-  """One process's file and several processes' orbax folder (here written by one process)
-  both record the tsoft_jax version that wrote them; a checkpoint that does not fit the
+  """One process's file and several processes' folder (here written by one process) both
+  record the tsoft_jax version that wrote them; a checkpoint that does not fit the
   study names it beside this one, or says it names none."""
   import jax.numpy as jnp
 
@@ -705,44 +712,106 @@ def test_a_checkpoint_that_does_not_fit_names_the_versions_that_wrote_and_read_i
   assert str(refused.value) == f"the checkpoint in {one} does not fit this study"
 
 
-def test_a_damaged_orbax_checkpoint_falls_back_to_the_previous_step(tmp_path, capsys):
-  """The checkpoints of several processes (here written and read by one process) carry a
-  manifest of their files' SHA-256: a damaged latest step is named in one line, removed,
-  and the previous one restored; with none usable, one line says how to start over."""
+def test_a_damaged_sharded_checkpoint_falls_back_to_the_previous_step(tmp_path, capsys):
+  """The checkpoints of several processes (here written and read by one process) hold a
+  file per process with its SHA-256, and process 0's step.json: a damaged latest step is
+  named in one line, removed, and the previous one restored; with none usable, one line
+  says how to start over. Agents sharded over the devices, a replicated leaf and an empty
+  one (MJX states hold some) come back as they were."""
+  import jax
   import jax.numpy as jnp
 
   sharding = engine.agent_sharding(4)
   out = tmp_path / "study"
   folder = out / engine.SHARDED_CHECKPOINT_DIR
-  for chunks in (3, 4):
+
+  def carry_after(chunks):
     carry = {"a": jnp.arange(4.0) + chunks, "b": jnp.full((4, 3), float(chunks))}
-    engine.save_sharded_checkpoint(out, carry, chunks)
-  assert (folder / "4" / engine.MANIFEST_FILE).is_file()
-  restored, chunks = engine.load_sharded_checkpoint(out, carry, sharding)
+    carry = jax.device_put(carry, sharding)
+    return {**carry, "empty": jnp.zeros((4, 0)), "shared": jnp.int32(chunks)}
+
+  for chunks in (2, 3, 4):
+    engine.save_sharded_checkpoint(out, carry_after(chunks), chunks)
+  assert sorted(p.name for p in folder.iterdir()) == ["3", "4"]  # the latest two
+  assert sorted(p.name for p in (folder / "4").iterdir()) == ["process_0.msgpack", "step.json"]
+  template = carry_after(0)
+  restored, chunks = engine.load_sharded_checkpoint(out, template, sharding)
   assert chunks == 4 and capsys.readouterr().err == ""
+  jax.tree.map(np.testing.assert_array_equal, restored, carry_after(4))
+  assert restored["a"].sharding == sharding
 
-  def damage(step: str) -> str:
-    # A data file of process 0's arrays (orbax's OCDBT store).
-    files = (folder / step / "leaves" / "ocdbt.process_0" / "d").iterdir()
-    name = max(files, key=lambda f: f.stat().st_size)
-    data = bytearray(name.read_bytes())
+  def damage(step: str) -> None:
+    path = folder / step / "process_0.msgpack"
+    data = bytearray(path.read_bytes())
     data[len(data) // 2] ^= 0xFF
-    name.write_bytes(bytes(data))
-    return str(name.relative_to(folder / step))
+    path.write_bytes(bytes(data))
 
-  damaged = damage("4")
-  restored, chunks = engine.load_sharded_checkpoint(out, carry, sharding)
+  damage("4")
+  restored, chunks = engine.load_sharded_checkpoint(out, template, sharding)
   assert chunks == 3 and np.array_equal(restored["b"], np.full((4, 3), 3.0))
   assert capsys.readouterr().err.strip() == (
-    f"the checkpoint {folder / '4'} is unusable ({damaged} does not match its SHA-256);"
-    f" resuming from the previous one, {folder / '3'} (chunk 3)"
+    f"the checkpoint {folder / '4'} is unusable (process_0.msgpack does not match its"
+    f" checksum); resuming from the previous one, {folder / '3'} (chunk 3)"
   )
-  assert sorted(p.name for p in folder.iterdir() if p.name.isdigit()) == ["3"]
-  engine.save_sharded_checkpoint(out, carry, 4)  # the study writes its chunk 4 again
-  damage("3"), damage("4")
+  assert sorted(p.name for p in folder.iterdir()) == ["3"]
+  engine.save_sharded_checkpoint(out, carry_after(4), 4)  # the study writes its chunk 4 again
+  damage("3")
+  (folder / "4" / "process_0.msgpack").unlink()
   with pytest.raises(engine.StudyMismatchError) as refused:
-    engine.load_sharded_checkpoint(out, carry, sharding)
-  assert str(refused.value).endswith(
-    f"and no usable earlier one is kept: to start the study over, delete {folder}, or use"
+    engine.load_sharded_checkpoint(out, template, sharding)
+  assert str(refused.value) == (
+    f"the checkpoint {folder / '4'} is unusable (process_0.msgpack is missing) and the"
+    f" checkpoint {folder / '3'} is unusable (process_0.msgpack does not match its checksum),"
+    f" and no usable earlier one is kept: to start the study over, delete {folder}, or use"
     " another --out folder"
   )
+
+
+def test_a_full_disk_keeps_the_previous_sharded_checkpoint(tmp_path, monkeypatch):
+  """Several processes' checkpoint (here one process) on a real 1 MiB tmpfs filled after
+  the first chunk where this process may mount one, else ENOSPC injected at the fsync: the
+  write fails in one line, the earlier chunk's folder stays as it was and nothing half
+  written is left; with space again the next save succeeds."""
+  import jax.numpy as jnp
+
+  disk = tmp_path / "disk"
+  disk.mkdir()
+  mounted = subprocess.run(
+    ["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(disk)], capture_output=True
+  ).returncode == 0  # fmt: skip
+  out, filler = disk / "study", disk / "filler"
+  folder = out / engine.SHARDED_CHECKPOINT_DIR
+  carry = {"a": jnp.arange(4096.0)}
+  real_fsync = os.fsync
+
+  def fsync(fd):  # the injected fault
+    if os.readlink(f"/proc/self/fd/{fd}").endswith(".tmp"):
+      raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+    real_fsync(fd)
+
+  try:
+    engine.save_sharded_checkpoint(out, carry, 1)
+    before = {p.name: p.read_bytes() for p in (folder / "1").iterdir()}
+    if mounted:  # the real fault: the disk fills up
+      with contextlib.suppress(OSError), open(filler, "wb") as f:
+        while True:
+          f.write(b"\0" * 4096)
+          f.flush()
+    else:
+      monkeypatch.setattr(engine.os, "fsync", fsync)
+    with pytest.raises(engine.CheckpointWriteError) as failed:
+      engine.save_sharded_checkpoint(out, carry, 2)
+    assert failed.value.message == (
+      f"could not write the checkpoint after chunk 2 to {folder} (No space left on device);"
+      " the checkpoint after chunk 1 is kept: free space (or fix the folder) and run the same"
+      " command again on every process to resume"
+    )
+    assert sorted(p.name for p in folder.iterdir()) == ["1"]
+    assert {p.name: p.read_bytes() for p in (folder / "1").iterdir()} == before
+    monkeypatch.undo()
+    filler.unlink(missing_ok=True)
+    engine.save_sharded_checkpoint(out, carry, 2)
+    assert sorted(p.name for p in folder.iterdir()) == ["1", "2"]
+  finally:
+    if mounted:
+      subprocess.run(["umount", "-l", str(disk)], capture_output=True)
