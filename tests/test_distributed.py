@@ -104,8 +104,9 @@ def test_two_processes_killed_and_resumed_write_one_process_csvs_byte_for_byte(
   The same two commands resume; process 1 alone is preempted (SIGTERM) once they have saved
   a chunk, and both stop after the same chunk, saved, process 0 saying so in one line.
   Resumed, process 1's disk fills (ENOSPC injected at its writes' fsync: a real full disk
-  would fail both), and both stop in the same line, the chunk before kept. The same
-  commands again finish the study with the CSVs of one process with two devices, byte for
+  would fail both), and both stop in the same line, the chunk before kept. Process 1's
+  file of that chunk is then damaged, and the same commands again name it, go back a chunk
+  and finish the study with the CSVs of one process with two devices, byte for
   byte (the per-device programs are the same). One test for all: each launch compiles."""
   out = tmp_path / "two"
   first, second = _two_processes(out)
@@ -158,9 +159,18 @@ def test_two_processes_killed_and_resumed_write_one_process_csvs_byte_for_byte(
   assert err0.strip().splitlines()[-1] == line and err1.strip().splitlines()[-1] == line
   assert "Traceback" not in err0 + err1 and "Check failure" not in err0 + err1
   assert sorted(p.name for p in steps.iterdir()) == [str(kept - 1), str(kept)]
-  # The same command on both processes resumes from the last complete checkpoint.
+  # Process 1's file of the latest chunk is damaged (a flipped byte): the same command on
+  # both processes names it in one line and resumes from the chunk before, to the end.
+  shard = steps / str(kept) / "process_1.msgpack"
+  data = bytearray(shard.read_bytes())
+  data[len(data) // 2] ^= 0xFF
+  shard.write_bytes(bytes(data))
   (code0, out0, err0), (code1, out1, err1) = (_finish(p) for p in _two_processes(out))
   assert (code0, code1) == (0, 0), (err0 + err1)[-3000:]
+  assert err0.strip().splitlines()[0] == (
+    f"the checkpoint {steps / str(kept)} is unusable (process_1.msgpack does not match its"
+    f" checksum); resuming from the previous one, {steps / str(kept - 1)} (chunk {kept - 1})"
+  )
   for name in CSVS:
     assert (out / name).read_bytes() == (one_process / name).read_bytes(), name
   written = json.loads((out / "config.json").read_text())
