@@ -1,6 +1,7 @@
-"""tsoft_jax.rejax: rejax's SAC and TD3 with t-soft targets.
+"""tsoft_jax.rejax: rejax's SAC, TD3, DQN and IQN with t-soft targets.
 
-nu = inf is rejax's own agent to the bit; the t-soft statistics survive rejax's vmap over
+nu = inf is rejax's own agent to the bit, and so is DQN's periodic hard copy (tau = 1) at
+any nu; the t-soft statistics survive rejax's vmap over
 seeds and over nu; and tau_i follow from the start of learning at a replay agent's tau = 0.005.
 A vmapped lane is not compared with a single run: vmap reorders float work, and over a
 learning run that grows (rejax's own SAC: 0.045 between a vmapped lane's first critic bias and
@@ -18,10 +19,18 @@ import pytest
 rejax = pytest.importorskip("rejax")
 
 import tsoft_jax  # noqa: E402
-from tsoft_jax.rejax import TSoftSAC, TSoftTD3  # noqa: E402
+from tsoft_jax.rejax import TSoftDQN, TSoftIQN, TSoftSAC, TSoftTD3  # noqa: E402
 
-# Short runs on gymnax's Pendulum: learning starts after 128 steps.
+# Short runs on gymnax's Pendulum (CartPole for the discrete agents): learning starts after
+# 128 steps.
 SHORT = dict(env="Pendulum-v1", total_timesteps=512, eval_freq=256, fill_buffer=128, polyak=0.995)
+DISCRETE = {**SHORT, "env": "CartPole-v1"}
+AGENTS = {
+  "sac": (TSoftSAC, rejax.SAC, SHORT, {"critic_target_tsoft"}),
+  "td3": (TSoftTD3, rejax.TD3, SHORT, {"critic_target_tsoft", "actor_target_tsoft"}),
+  "dqn": (TSoftDQN, rejax.DQN, DISCRETE, {"q_target_tsoft"}),
+  "iqn": (TSoftIQN, rejax.IQN, DISCRETE, {"q_target_tsoft"}),
+}
 
 
 def _same_numbers(mine, theirs):
@@ -34,34 +43,56 @@ def _same_numbers(mine, theirs):
       np.testing.assert_array_equal(a, b, err_msg=name)
 
 
-@pytest.mark.parametrize(
-  ("ours", "theirs"), [(TSoftSAC, rejax.SAC), (TSoftTD3, rejax.TD3)], ids=["sac", "td3"]
-)
-def test_nu_inf_is_rejax_number_for_number(ours, theirs):
+@pytest.mark.parametrize("agent", AGENTS)
+def test_nu_inf_is_rejax_number_for_number(agent):
+  ours, theirs, short, extra_fields = AGENTS[agent]
   key = jax.random.PRNGKey(3)
-  mine, my_eval = jax.jit(ours.create(nu=float("inf"), **SHORT).train)(key)
-  their, their_eval = jax.jit(theirs.create(**SHORT).train)(key)
+  mine, my_eval = jax.jit(ours.create(nu=float("inf"), **short).train)(key)
+  their, their_eval = jax.jit(theirs.create(**short).train)(key)
   _same_numbers(mine, their)
   chex.assert_trees_all_equal(my_eval, their_eval)
   # Learning happened, and the targets moved with it.
-  assert int(mine.global_step) == SHORT["total_timesteps"]
-  initial = ours.create(nu=float("inf"), **SHORT).init_state(key)
+  assert int(mine.global_step) == short["total_timesteps"]
+  initial = ours.create(nu=float("inf"), **short).init_state(key)
+  target = ours.TARGETS[0][1]
   assert not np.array_equal(
-    jax.tree.leaves(mine.critic_target_params)[0], jax.tree.leaves(initial.critic_target_params)[0]
+    jax.tree.leaves(getattr(mine, target))[0], jax.tree.leaves(getattr(initial, target))[0]
   )
-  extra = set(mine.__dataclass_fields__) - set(their.__dataclass_fields__)
-  expected = {"critic_target_tsoft"} | ({"actor_target_tsoft"} if ours is TSoftTD3 else set())
-  assert extra == expected
+  assert set(mine.__dataclass_fields__) - set(their.__dataclass_fields__) == extra_fields
+
+
+def test_dqn_periodic_hard_copy_is_rejax_at_any_nu():
+  """DQN's periodic hard copy (polyak = 0: tau = 1, every 64 steps) is rejax's, number for
+  number, at the paper's nu = 1 too: at tau = 1 the t-soft update is the copy."""
+  hard = {**DISCRETE, "polyak": 0.0, "target_update_freq": 64}
+  key = jax.random.PRNGKey(5)
+  mine, my_eval = jax.jit(TSoftDQN.create(nu=1.0, **hard).train)(key)
+  their, their_eval = jax.jit(rejax.DQN.create(**hard).train)(key)
+  _same_numbers(mine, their)
+  chex.assert_trees_all_equal(my_eval, their_eval)
+  rates = tsoft_jax.tsoft_statistics(mine.q_target_tsoft)
+  assert float(rates["rate_mean"]) == 1.0
 
 
 @functools.cache
-def _readme_run():
-  """The README's rejax block, run as written: soft and t-soft SAC, 3 seeds, one program."""
+def _readme_run(name: str = "rejax"):
+  """A README block, run as written (`rejax`: soft and t-soft SAC, 3 seeds, one program)."""
   readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
-  block = readme.split("<!-- README snippet: rejax -->\n```python\n", 1)[1].split("```", 1)[0]
+  block = readme.split(f"<!-- README snippet: {name} -->\n```python\n", 1)[1].split("```", 1)[0]
   scope: dict = {}
   exec(compile(block, "README.md", "exec"), scope)
   return scope
+
+
+def test_readme_dqn_snippet_runs():
+  """The README's DQN block: soft and t-soft DQN on CartPole, 2 seeds, one program."""
+  scope = _readme_run("rejax-dqn")
+  returns, ts = scope["returns"], scope["ts"]
+  assert returns.shape == (2, 2, 3, 128)  # (nu, seed, evaluation, episode)
+  assert np.all(np.isfinite(returns))
+  rate = np.asarray(tsoft_jax.tsoft_statistics(ts.q_target_tsoft)["rate_mean"])
+  np.testing.assert_array_equal(rate[0], np.float32(0.005))  # nu = inf: tau itself
+  assert np.all((rate[1] > 0.0025) & (rate[1] < 0.01))  # nu = 1: near tau, not frozen
 
 
 def test_readme_snippet_runs():

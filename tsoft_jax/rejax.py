@@ -1,15 +1,20 @@
-"""t-soft target networks for rejax's SAC and TD3 (the optional extra `tsoft_jax[rejax]`).
+"""t-soft target networks for rejax's SAC, TD3, DQN and IQN (the extra `tsoft_jax[rejax]`).
 
 rejax (https://github.com/keraJLi/rejax) updates every target network through one hook,
 `TargetNetworkMixin.maybe_update_target_params`: Polyak averaging,
 `phi <- polyak phi + (1 - polyak) theta`, every `target_update_freq` environment steps.
-`TSoftSAC` and `TSoftTD3` are rejax's own `SAC` and `TD3` with that step replaced by the
-t-soft update (`tsoft_jax.tsoft_incremental_update`): the train state carries a
-`TSoftState` beside each target (`critic_target_tsoft`, and for TD3 `actor_target_tsoft`),
-and everything else -- networks, losses, replay, exploration, evaluation -- is rejax's.
+`TSoftSAC`, `TSoftTD3`, `TSoftDQN` and `TSoftIQN` are rejax's own agents with that step
+replaced by the t-soft update (`tsoft_jax.tsoft_incremental_update`): the train state
+carries a `TSoftState` beside each target (`critic_target_tsoft`, for TD3 also
+`actor_target_tsoft`, for DQN and IQN `q_target_tsoft`), and everything else -- networks,
+losses, replay, exploration, evaluation -- is rejax's.
+
+DQN's periodic hard copy is rejax's `polyak = 0` every `target_update_freq` steps: tau = 1,
+where the t-soft update is the same copy for any `nu` (W_i = 0, tau_i = 1). A t-soft DQN
+therefore takes a tau below 1 (`polyak > 0`), every step or every n steps.
 
 The default rate is rejax's, tau = 1 - polyak, and the update runs when rejax's hook would
-(the last step of `train_iteration` in both agents). `nu`, `target_eps` and
+(the last step of `train_iteration` in every one of these agents). `nu`, `target_eps` and
 `target_warm_start` are pytree fields, so they may be traced and vmapped like `polyak`:
 one compiled program can run soft (`nu=inf`) and t-soft agents over seeds. With
 `nu = inf` the agent is rejax's, number for number.
@@ -40,6 +45,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 from rejax.algos.algorithm import register_init
+from rejax.algos.dqn import DQN
+from rejax.algos.iqn import IQN
 from rejax.algos.mixins import TargetNetworkMixin
 from rejax.algos.sac import SAC
 from rejax.algos.td3 import TD3
@@ -48,7 +55,7 @@ from tsoft_jax._rule import RULES
 from tsoft_jax._types import TSoftState
 from tsoft_jax._update import init_tsoft_state, tsoft_incremental_update
 
-__all__ = ["TSoftSAC", "TSoftTD3", "TSoftTargetMixin"]
+__all__ = ["TSoftDQN", "TSoftIQN", "TSoftSAC", "TSoftTD3", "TSoftTargetMixin"]
 
 
 class TSoftTargetMixin(TargetNetworkMixin):
@@ -153,3 +160,15 @@ class TSoftTD3(TSoftTargetMixin, TD3):
     ("critic_ts", "critic_target_params"),
     ("actor_ts", "actor_target_params"),
   )
+
+
+class TSoftDQN(TSoftTargetMixin, DQN):
+  """rejax's DQN (double DQN by default, `ddqn`) with a t-soft target of its Q-network."""
+
+  TARGETS: ClassVar[tuple[tuple[str, str], ...]] = (("q_ts", "q_target_params"),)
+
+
+class TSoftIQN(TSoftTargetMixin, IQN):
+  """rejax's IQN (implicit quantile network) with a t-soft target of its Q-network."""
+
+  TARGETS: ClassVar[tuple[tuple[str, str], ...]] = (("q_ts", "q_target_params"),)
