@@ -6,11 +6,17 @@ agent), 1 (t-soft)} x reward corruption probability in {0, p} x seeds, all trace
 study engine (`experiments.engine`): one chunk per evaluation, a progress line and an atomic
 checkpoint after each, a resume with the same command, the agents sharded over the devices.
 
-The outlier model (`CorruptedRewards`): with probability p (default 1%) the reward an agent
-learns from is multiplied by `scale` (default 100); the agent is evaluated on the clean task.
+The outlier models (`CorruptedRewards`, `--outlier`): with probability p (default 1%) the
+reward an agent learns from is multiplied by `scale` (`scale`, the default and the first
+study's), gets +-scale added (`sign`) or scale x Cauchy noise (`cauchy`), or the observation
+it receives is scaled (`obs-glitch`); the agent is evaluated on the clean task.
+`OUTLIER_EFFECTS` states what each does to the expected target. `jumps` measures what they do
+to the online critic (`critic_jumps`).
 
   python -m experiments offpolicy run --agent sac --task pendulum --steps 20000 --out DIR
   python -m experiments offpolicy merge PART... --out DIR   # seed parts (--first-seed)
+  python -m experiments offpolicy jumps --agent sac --task pendulum --steps 20000 \\
+      --outlier sign --out DIR                  # what outliers do to the online critic
   python -m experiments offpolicy report DIR    # DIR/offpolicy.md and figures, all subfolders
 """
 
@@ -56,13 +62,33 @@ class CorruptedParams:
   scale: chex.Scalar = 100.0
 
 
-class CorruptedRewards:
-  """A gymnax-style task whose rewards are outliers with probability `params.prob`:
-  r -> scale * r. The draw uses a key folded from the step's, so the task itself sees the
-  key it would see unwrapped, and prob = 0 is the clean task exactly."""
+OUTLIERS = {
+  "scale": "with probability prob the learning reward r is replaced by scale * r",
+  "sign": "with probability prob the learning reward r gets scale * (+1 or -1, at random) added",
+  "cauchy": "with probability prob the learning reward r gets scale * (standard Cauchy) added",
+  "obs-glitch": "with probability prob the observation the agent receives is scaled by scale",
+}
+# What each model does to the expected TD target r + gamma Q(s', a') (docs/offpolicy.md).
+OUTLIER_EFFECTS = {
+  "scale": "E[r] becomes (1 + prob (scale - 1)) E[r]: another task (x 1.99 at 1% x 100)",
+  "sign": "none: the added noise has mean 0 (its variance is prob * scale^2)",
+  "cauchy": "none in the median (symmetric about 0); the mean is undefined (Cauchy tails)",
+  "obs-glitch": "a bias of prob * gamma * (Q(glitched s') - Q(s')) from the glitched states;"
+  " the task's physics is untouched",
+}
 
-  def __init__(self, env):
+
+class CorruptedRewards:
+  """A gymnax-style task whose learning signal holds outliers with probability
+  `params.prob`, by one of the `OUTLIERS` models (static: `model`). The draws use keys
+  folded from the step's, so the task itself sees the key it would see unwrapped, and
+  prob = 0 is the clean task exactly. The agents are evaluated on the clean task."""
+
+  def __init__(self, env, model: str = "scale"):
+    if model not in OUTLIERS:
+      raise ValueError(f"unknown outlier model {model!r}; valid: {', '.join(OUTLIERS)}")
     self.env = env
+    self.model = model
 
   @property
   def default_params(self) -> CorruptedParams:
@@ -74,7 +100,17 @@ class CorruptedRewards:
   def step(self, key, state, action, params: CorruptedParams):
     obs, state, reward, done, info = self.env.step(key, state, action, params.inner)
     hit = jax.random.bernoulli(jax.random.fold_in(key, 0x5EED), params.prob)
-    return obs, state, jnp.where(hit, params.scale * reward, reward), done, info
+    draw = jax.random.fold_in(key, 0x5EEE)
+    if self.model == "scale":
+      reward = jnp.where(hit, params.scale * reward, reward)
+    elif self.model == "sign":
+      sign = jnp.where(jax.random.bernoulli(draw), 1.0, -1.0)
+      reward = jnp.where(hit, reward + params.scale * sign, reward)
+    elif self.model == "cauchy":
+      reward = jnp.where(hit, reward + params.scale * jax.random.cauchy(draw), reward)
+    else:  # obs-glitch
+      obs = jnp.where(hit, params.scale * obs, obs)
+    return obs, state, reward, done, info
 
   def action_space(self, params: CorruptedParams):
     return self.env.action_space(params.inner)
@@ -98,6 +134,7 @@ class ReplayStudy(NamedTuple):
   tau: float = 0.005
   rule: str = "paper"
   learning_starts: int = LEARNING_STARTS
+  outlier: str = "scale"
 
   def check(self) -> None:
     """Raises ValueError, naming the field and the valid values, for a study that cannot run."""
@@ -106,6 +143,8 @@ class ReplayStudy(NamedTuple):
     task_spec(self.task, replay=True)  # ValueError listing the valid tasks
     if self.rule not in tsoft_jax.RULES:
       raise ValueError(f"unknown rule {self.rule!r}; valid: {', '.join(tsoft_jax.RULES)}")
+    if self.outlier not in OUTLIERS:
+      raise ValueError(f"unknown outlier model {self.outlier!r}; valid: {', '.join(OUTLIERS)}")
     positive = {"steps": self.steps, "eval_every": self.eval_every, "seeds": self.seeds}
     for name, value in positive.items():
       if int(value) != value or value < 1:
@@ -147,7 +186,13 @@ class ReplayStudy(NamedTuple):
       corruption=dict(
         prob=self.prob,
         scale=self.scale,
-        model="with probability prob the learning reward r is replaced by scale * r",
+        model=OUTLIERS[self.outlier],
+        # The first study's (scale) is described as it was, so that its folders resume.
+        **(
+          {}
+          if self.outlier == "scale"
+          else {"name": self.outlier, "effect_on_target": OUTLIER_EFFECTS[self.outlier]}
+        ),
       ),
       rejax_defaults_otherwise=True,
       learning_starts=self.learning_starts,
@@ -175,7 +220,7 @@ def make_study(study: ReplayStudy):
   agent = study.agent
   env_name, backend, eval_episodes = task_spec(study.task, replay=True).replay
   clean_env, clean_params = create(env_name, **({"backend": backend} if backend else {}))
-  env = CorruptedRewards(clean_env)
+  env = CorruptedRewards(clean_env, study.outlier)
   rule_kw = tsoft_jax.RULES[study.rule]
   cls = {"sac": TSoftSAC, "td3": TSoftTD3}[agent]
   algo = cls.create(
@@ -461,13 +506,142 @@ def merge_parts(parts: list[Path], out_dir: Path) -> Path:
   return out_dir / EVALS_FILE
 
 
+# --- the online critic's jumps ---------------------------------------------------------
+
+JUMPS_FILE = "jumps.csv"
+JUMP_QUANTILES = (0.5, 0.9, 0.99, 0.999, 1.0)
+JUMP_THRESHOLD = 10.0  # "a jump": ten times the clean run's median for that seed and leaf
+
+
+def critic_jumps(study: ReplayStudy) -> dict[str, np.ndarray]:
+  """What the outliers do to the online critic, measured on soft agents (nu = inf: rejax's
+  numbers) clean and with outliers, over `study.seeds` seeds, at every update.
+
+  Returns `delta2`, each critic leaf's Delta^2 = mean((theta - phi)^2) between the online
+  critic after its update and the target before its own (eq. 9: what t-soft's weights read),
+  and `step2`, each leaf's mean((theta_after - theta_before)^2), the update itself, both of
+  shape (2 conditions: clean, outliers; seeds; updates; leaves), and `learning`, which
+  iterations updated (after `learning_starts`).
+  """
+  from rejax.algos.td3 import TD3
+
+  algo, _ = make_study(study)
+  per_iteration = algo.num_envs * (algo.policy_delay if isinstance(algo, TD3) else 1)
+  iterations = int(np.ceil(study.steps / per_iteration))
+
+  def run(prob, key):
+    agent = algo.replace(nu=jnp.inf, env_params=algo.env_params.replace(prob=prob))
+
+    def body(ts, _):
+      before, target = ts.critic_ts.params, ts.critic_target_params
+      ts = agent.train_iteration(ts)
+      after = ts.critic_ts.params
+
+      def mean_square(a, b):
+        return jnp.stack(
+          [
+            jnp.mean(jnp.square(x - y))
+            for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True)
+          ]
+        )
+
+      learning = ts.global_step > study.learning_starts
+      return ts, (mean_square(after, target), mean_square(after, before), learning)
+
+    _, out = jax.lax.scan(body, agent.init_state(key), None, iterations)
+    return out
+
+  seeds = jnp.arange(study.first_seed, study.first_seed + study.seeds)
+  keys = jax.vmap(jax.random.PRNGKey)(seeds)
+  grid = jax.vmap(jax.vmap(run, in_axes=(None, 0)), in_axes=(0, None))
+  delta2, step2, learning = jax.jit(grid)(jnp.array([0.0, study.prob]), keys)
+  return {
+    "delta2": np.asarray(delta2),
+    "step2": np.asarray(step2),
+    "learning": np.asarray(learning[0, 0]),
+  }
+
+
+def jump_summary(measured: dict[str, np.ndarray]) -> list[dict]:
+  """Per measure and condition: the quantiles of every update's value over the clean run's
+  median for the same seed and leaf (updates after learning starts, pooled over seeds and
+  leaves), and the share of updates at or above `JUMP_THRESHOLD` times it."""
+  rows = []
+  for measure in ("delta2", "step2"):
+    values = measured[measure][:, :, measured["learning"], :]  # (condition, seed, update, leaf)
+    scale = np.median(values[0], axis=1, keepdims=True)  # the clean run's, per seed and leaf
+    relative = values / np.maximum(scale[None], np.finfo(np.float32).tiny)
+    for condition, name in enumerate(("clean", "outliers")):
+      pooled = relative[condition].ravel()
+      rows.append({
+        "measure": measure,
+        "condition": name,
+        **{f"q{q * 100:g}": float(np.quantile(pooled, q)) for q in JUMP_QUANTILES},
+        "share_jumps": float(np.mean(pooled >= JUMP_THRESHOLD)),
+        "updates": int(values.shape[2]),
+      })  # fmt: skip
+  return rows
+
+
+def write_jumps(study: ReplayStudy, out_dir: Path) -> Path:
+  """Measures `critic_jumps` and writes jumps.csv and jumps.md (with the command and the
+  code that ran) in `out_dir`."""
+  study.check()
+  out_dir = Path(out_dir)
+  out_dir.mkdir(parents=True, exist_ok=True)
+  rows = jump_summary(critic_jumps(study))
+  path = out_dir / JUMPS_FILE
+  with open(path, "w", newline="") as f:
+    writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+    writer.writeheader()
+    writer.writerows(rows)
+  quantiles = [f"q{q * 100:g}" for q in JUMP_QUANTILES]
+  lines = [
+    f"# The online critic's jumps: {study.agent} on {study.task}, {study.outlier} outliers",
+    "",
+    f"Soft agents (nu = inf: rejax's), {study.seeds} seeds, {study.steps:,} steps, learning"
+    f" from step {study.learning_starts:,}; outliers: {OUTLIERS[study.outlier]} (prob"
+    f" {study.prob:g}, scale {study.scale:g}). Effect on the expected target:"
+    f" {OUTLIER_EFFECTS[study.outlier]}.",
+    "",
+    "Each update's value over the clean run's median for the same seed and critic leaf,"
+    f" pooled; `jumps`: the share at or above {JUMP_THRESHOLD:g} times it. `delta2`:"
+    " mean((theta - phi)^2), online after its update against the target (eq. 9, what"
+    " t-soft reads); `step2`: mean((theta_after - theta_before)^2), the update itself.",
+    "",
+    "| measure | condition | " + " | ".join(quantiles) + " | jumps |",
+    "|---|---|" + "---:|" * (len(quantiles) + 1),
+  ]
+  for row in rows:
+    cells = " | ".join(f"{row[q]:.3g}" for q in quantiles)
+    lines.append(f"| {row['measure']} | {row['condition']} | {cells} | {row['share_jumps']:.2%} |")
+  revision = engine.source_revision()
+  lines += [
+    "",
+    "Command: `" + " ".join(_jumps_argv(study, out_dir)) + "`",
+    f"Code: commit {revision['git_commit']} (uncommitted changes: {revision['git_dirty']}).",
+  ]
+  (out_dir / "jumps.md").write_text("\n".join(lines) + "\n")
+  return path
+
+
+def _jumps_argv(study: ReplayStudy, out_dir: Path) -> list[str]:
+  return [
+    "python", "-m", "experiments", "offpolicy", "jumps", "--agent", study.agent,
+    "--task", study.task, "--steps", str(study.steps), "--seeds", str(study.seeds),
+    "--prob", f"{study.prob:g}", "--scale", f"{study.scale:g}", "--outlier", study.outlier,
+    "--learning-starts", str(study.learning_starts), "--out", str(out_dir),
+  ]  # fmt: skip
+
+
 def _rerun_argv(study: ReplayStudy, out_dir: Path) -> list[str]:
   return [
     "python", "-m", "experiments", "offpolicy", "run", "--agent", study.agent,
     "--task", study.task, "--steps", str(study.steps), "--eval-every", str(study.eval_every),
     "--seeds", str(study.seeds), "--first-seed", str(study.first_seed),
     "--prob", f"{study.prob:g}", "--scale", f"{study.scale:g}", "--tau", f"{study.tau:g}",
-    "--rule", study.rule, "--learning-starts", str(study.learning_starts), "--out", str(out_dir),
+    "--rule", study.rule, "--learning-starts", str(study.learning_starts),
+    *(["--outlier", study.outlier] if study.outlier != "scale" else []), "--out", str(out_dir),
   ]  # fmt: skip
 
 
@@ -497,7 +671,15 @@ def main(argv: list[str] | None = None) -> int:
   r.add_argument("--first-seed", type=int, default=0,
                  help="the first seed: a study may run as seed parts (default 0)")  # fmt: skip
   r.add_argument("--prob", type=float, default=0.01, help="outlier probability (default 1%%)")
-  r.add_argument("--scale", type=float, default=100.0, help="outlier factor (default 100)")
+  r.add_argument(
+    "--scale",
+    type=float,
+    default=100.0,
+    help="the outlier's size: a factor, or the added noise's scale (default 100)",
+  )
+  r.add_argument("--outlier", choices=tuple(OUTLIERS), default="scale",
+                 help="the outlier model (default scale: r -> scale * r); " + "; ".join(
+                   f"{name}: {text}" for name, text in OUTLIERS.items()))  # fmt: skip
   r.add_argument("--tau", type=_rate, default=0.005, help="target rate, in (0, 1] (default 0.005)")
   r.add_argument("--rule", choices=tuple(tsoft_jax.RULES), default="paper",
                  help="t-soft's rule (default: the paper's)")  # fmt: skip
@@ -509,6 +691,17 @@ def main(argv: list[str] | None = None) -> int:
   from experiments import distributed
 
   distributed.add_arguments(r)
+  j = sub.add_parser("jumps", help="the outliers' effect on the online critic (soft agents)")
+  j.add_argument("--agent", choices=AGENTS, required=True)
+  j.add_argument("--task", choices=REPLAY_TASKS, required=True)
+  j.add_argument("--steps", type=int, required=True, help="environment steps per agent")
+  j.add_argument("--seeds", type=int, default=3)
+  j.add_argument("--prob", type=float, default=0.01, help="outlier probability (default 1%%)")
+  j.add_argument("--scale", type=float, default=100.0, help="the outlier's size (default 100)")
+  j.add_argument("--outlier", choices=tuple(OUTLIERS), default="sign",
+                 help="the outlier model (default sign)")  # fmt: skip
+  j.add_argument("--learning-starts", type=int, default=LEARNING_STARTS)
+  j.add_argument("--out", type=Path, required=True)
   m = sub.add_parser("merge", help="join seed parts (--first-seed) into the whole study")
   m.add_argument("parts", type=Path, nargs="+")
   m.add_argument("--out", type=Path, required=True)
@@ -519,6 +712,18 @@ def main(argv: list[str] | None = None) -> int:
     from experiments.results.offpolicy import write_report
 
     print(write_report(args.dir))
+    return 0
+  if args.command == "jumps":
+    from experiments import noise
+
+    noise.silence()
+    fields = ("agent", "task", "steps", "seeds", "prob", "scale", "outlier", "learning_starts")
+    study = ReplayStudy(eval_every=args.steps, **{f: getattr(args, f) for f in fields})
+    try:
+      print(write_jumps(study, args.out).with_suffix(".md"))
+    except ValueError as error:
+      print(f"error: {error}", file=sys.stderr)
+      return 2
     return 0
   if args.command == "merge":
     try:

@@ -1,5 +1,6 @@
 """The off-policy study: the outlier model, one tiny run of the whole program, its report."""
 
+import csv
 import json
 import re
 import shutil
@@ -58,6 +59,44 @@ def test_corruption_rate_is_the_probability():
   assert 0.008 < float(hits.mean()) < 0.012
 
 
+@pytest.mark.parametrize("model", ["sign", "cauchy", "obs-glitch"])
+def test_each_outlier_model_is_the_clean_task_at_zero_and_what_it_says_at_one(model):
+  """prob = 0 is the clean task exactly; at prob = 1 the sign model adds +-scale with mean
+  0, the Cauchy model adds scale x standard Cauchy (median 0, quartiles +-scale), and the
+  observation glitch scales the observation and leaves the reward alone."""
+  import gymnax
+
+  clean, clean_params = gymnax.make("Pendulum-v1")
+  wrapped = offpolicy.CorruptedRewards(clean, model)
+  _, state = clean.reset(jax.random.PRNGKey(0), clean_params)
+  action = jnp.array([0.5])
+
+  def both(key, prob):
+    params = offpolicy.CorruptedParams(clean_params, prob=prob, scale=10.0)
+    obs, _, reward, _, _ = wrapped.step(key, state, action, params)
+    obs0, _, reward0, _, _ = clean.step(key, state, action, clean_params)
+    return obs, reward, obs0, reward0
+
+  step = jax.jit(jax.vmap(both, in_axes=(0, None)))
+  keys = jax.random.split(jax.random.PRNGKey(1), 4000)
+  obs, reward, obs0, reward0 = (np.asarray(x) for x in step(keys, 0.0))
+  np.testing.assert_array_equal(obs, obs0)
+  np.testing.assert_array_equal(reward, reward0)
+  obs, reward, obs0, reward0 = (np.asarray(x) for x in step(keys, 1.0))
+  added = reward - reward0
+  if model == "obs-glitch":
+    np.testing.assert_allclose(obs, 10.0 * obs0, rtol=1e-6)
+    np.testing.assert_array_equal(reward, reward0)
+    return
+  np.testing.assert_array_equal(obs, obs0)
+  if model == "sign":
+    np.testing.assert_allclose(np.abs(added), 10.0, rtol=1e-4)
+    assert abs(float(np.mean(np.sign(added)))) < 0.05
+  else:
+    assert abs(float(np.median(added))) < 0.5
+    assert 8.5 < float(np.quantile(added, 0.75)) < 11.5
+
+
 @pytest.mark.parametrize(
   ("change", "message"),
   [
@@ -69,6 +108,7 @@ def test_corruption_rate_is_the_probability():
     ({"first_seed": -1}, "first_seed and learning_starts must be integers >= 0"),
     ({"prob": 1.5}, "prob must be a probability in [0, 1]"),
     ({"tau": 0.0}, "tau must be in (0, 1]"),
+    ({"outlier": "spike"}, "unknown outlier model 'spike'; valid: scale, sign, cauchy, obs-glitch"),
   ],
 )
 def test_a_study_that_cannot_run_is_refused_before_anything_is_written(change, message, tmp_path):
@@ -258,3 +298,28 @@ def test_robustness_verdicts_follow_which_method_stays_closer_to_clean():
   assert farther["return drop"]["verdict"] == "does not hold"
   same = {r["measure"]: r for r in report.robustness(_synthetic_rows(shift_tsoft=100.0))}
   assert same["return drop"]["verdict"] == "inconclusive"
+
+
+def test_jumps_measures_the_online_critic_against_the_clean_run(tmp_path):
+  """`offpolicy jumps`: the quantiles of Delta^2 and of the update's size, over the clean
+  run's median per seed and leaf, for the clean and the outlier runs, in a CSV and a table
+  that names its command."""
+  out = tmp_path / "jumps"
+  argv = ["jumps", "--agent", "sac", "--task", "pendulum", "--steps", "512", "--seeds", "1",
+          "--learning-starts", "256", "--outlier", "sign", "--prob", "0.05",
+          "--out", str(out)]  # fmt: skip
+  assert offpolicy.main(argv) == 0
+  with open(out / offpolicy.JUMPS_FILE) as f:
+    rows = list(csv.DictReader(f))
+  assert [(r["measure"], r["condition"]) for r in rows] == [
+    ("delta2", "clean"), ("delta2", "outliers"), ("step2", "clean"), ("step2", "outliers")
+  ]  # fmt: skip
+  for row in rows:
+    assert int(row["updates"]) == 512 - 256
+    quantiles = [float(row[f"q{q * 100:g}"]) for q in offpolicy.JUMP_QUANTILES]
+    assert quantiles == sorted(quantiles) and quantiles[0] > 0
+  # The clean run against its own median: its median leaf is 1.
+  assert 0.5 < float(rows[0]["q50"]) < 2 and 0.5 < float(rows[2]["q50"]) < 2
+  table = (out / "jumps.md").read_text()
+  assert "python -m experiments offpolicy jumps --agent sac" in table
+  assert "| delta2 | clean |" in table
