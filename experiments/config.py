@@ -31,12 +31,14 @@ BACKENDS = ("generalized", "positional", "spring", "mjx")
 
 
 class ReplayTask(NamedTuple):
-  """How the replay agents (rejax's SAC and TD3, `python -m experiments offpolicy`) make a
-  task: `rejax.compat.create(env, backend=...)`, evaluated over `eval_episodes` episodes."""
+  """How the replay agents (rejax's SAC, TD3 and DQN, `python -m experiments offpolicy`)
+  make a task: `rejax.compat.create(env, backend=...)`, evaluated over `eval_episodes`
+  episodes. `discrete`: its actions are discrete (DQN's tasks) or continuous (SAC's, TD3's)."""
 
   env: str
   backend: str | None = None
   eval_episodes: int = 4
+  discrete: bool = False
 
 
 @dataclasses.dataclass(frozen=True)
@@ -138,6 +140,29 @@ TASK_TABLE: dict[str, TaskSpec] = {
       episode_length=200,
       online=False,
       replay=ReplayTask("Pendulum-v1", eval_episodes=16),
+    ),
+    # gymnax's CartPole-v1 (500-step episodes, success: gym's reward threshold 475) and
+    # MinAtar Breakout (1000-step limit), for DQN only: discrete actions. Their `episodes`
+    # is not a budget anyone reads (the replay agents' budgets are in steps).
+    TaskSpec(
+      "cartpole_v1",
+      env="CartPole-v1",
+      episodes=100,
+      backend="gymnax",
+      in_paper=False,
+      success_score=475.0,
+      episode_length=500,
+      online=False,
+      replay=ReplayTask("CartPole-v1", eval_episodes=16, discrete=True),
+    ),
+    TaskSpec(
+      "breakout_minatar",
+      env="Breakout-MinAtar",
+      episodes=100,
+      backend="gymnax",
+      in_paper=False,
+      online=False,
+      replay=ReplayTask("Breakout-MinAtar", eval_episodes=16, discrete=True),
     ),
   )
 }

@@ -46,7 +46,15 @@ import tsoft_jax
 from experiments import engine
 from experiments.config import REPLAY_TASKS, task_spec
 
-AGENTS = ("sac", "td3")
+AGENTS = ("sac", "td3", "dqn")
+DISCRETE_AGENTS = ("dqn",)  # the agents of tasks with discrete actions
+# Per agent: the train state's online network and its target (and the target's TSoftState
+# beside it, `TSoftTargetMixin.tsoft_field`): the one that the evaluations and jumps read.
+CRITICS = {
+  "sac": ("critic_ts", "critic_target_params"),
+  "td3": ("critic_ts", "critic_target_params"),
+  "dqn": ("q_ts", "q_target_params"),
+}
 EVALS_FILE = "evals.csv"
 EVAL_FIELDS = ("return", "rate_mean", "rate_min", "rate_max", "divergence", "q_target")
 LEARNING_STARTS = 2048  # rejax's `fill_buffer` default: no update before this step
@@ -135,12 +143,22 @@ class ReplayStudy(NamedTuple):
   rule: str = "paper"
   learning_starts: int = LEARNING_STARTS
   outlier: str = "scale"
+  target_every: int = 1  # rejax's target_update_freq: DQN's hard copy is tau = 1 every N
 
   def check(self) -> None:
     """Raises ValueError, naming the field and the valid values, for a study that cannot run."""
     if self.agent not in AGENTS:
       raise ValueError(f"unknown agent {self.agent!r}; valid: {', '.join(AGENTS)}")
-    task_spec(self.task, replay=True)  # ValueError listing the valid tasks
+    discrete = task_spec(self.task, replay=True).replay.discrete  # ValueError: valid tasks
+    if discrete != (self.agent in DISCRETE_AGENTS):
+      actions = "discrete" if discrete else "continuous"
+      valid = [t for t in REPLAY_TASKS if task_spec(t, replay=True).replay.discrete != discrete]
+      raise ValueError(
+        f"{self.agent} does not run {self.task} (its actions are {actions}); valid tasks for"
+        f" {self.agent}: {', '.join(valid)}"
+      )
+    if self.target_every < 1 or int(self.target_every) != self.target_every:
+      raise ValueError(f"target_every must be a positive integer, got {self.target_every!r}")
     if self.rule not in tsoft_jax.RULES:
       raise ValueError(f"unknown rule {self.rule!r}; valid: {', '.join(tsoft_jax.RULES)}")
     if self.outlier not in OUTLIERS:
@@ -196,6 +214,7 @@ class ReplayStudy(NamedTuple):
       ),
       rejax_defaults_otherwise=True,
       learning_starts=self.learning_starts,
+      **({"target_every": self.target_every} if self.target_every != 1 else {}),
       agents=len(self.grid),
     )
 
@@ -214,15 +233,16 @@ def make_study(study: ReplayStudy):
   from rejax.compat import create
   from rejax.evaluate import evaluate
 
-  from tsoft_jax.rejax import TSoftSAC, TSoftTD3
+  from tsoft_jax.rejax import TSoftDQN, TSoftSAC, TSoftTargetMixin, TSoftTD3
 
   study.check()
   agent = study.agent
-  env_name, backend, eval_episodes = task_spec(study.task, replay=True).replay
+  env_name, backend, eval_episodes, _ = task_spec(study.task, replay=True).replay
   clean_env, clean_params = create(env_name, **({"backend": backend} if backend else {}))
   env = CorruptedRewards(clean_env, study.outlier)
   rule_kw = tsoft_jax.RULES[study.rule]
-  cls = {"sac": TSoftSAC, "td3": TSoftTD3}[agent]
+  cls = {"sac": TSoftSAC, "td3": TSoftTD3, "dqn": TSoftDQN}[agent]
+  online_field, target_field = CRITICS[agent]
   algo = cls.create(
     env=env,
     env_params=CorruptedParams(inner=clean_params, scale=study.scale),
@@ -230,6 +250,7 @@ def make_study(study: ReplayStudy):
     total_timesteps=study.steps,
     eval_freq=study.eval_every,
     fill_buffer=study.learning_starts,
+    target_update_freq=study.target_every,
     target_eps=rule_kw["eps"],
     target_warm_start=rule_kw["warm_start"],
   )
@@ -240,20 +261,23 @@ def make_study(study: ReplayStudy):
     _, returns = evaluate(
       algo.make_act(ts), rng_eval, clean_env, clean_params, eval_episodes, max_steps
     )
-    stats = tsoft_jax.tsoft_statistics(ts.critic_target_tsoft)
-    online, target = ts.critic_ts.params, ts.critic_target_params
+    stats = tsoft_jax.tsoft_statistics(getattr(ts, TSoftTargetMixin.tsoft_field(target_field)))
+    online, target = getattr(ts, online_field).params, getattr(ts, target_field)
     diffs = [
       jnp.mean(jnp.abs(p - t))
       for p, t in zip(jax.tree.leaves(online), jax.tree.leaves(target), strict=True)
     ]
     batch = ts.replay_buffer.sample(256, rng_sample)
-    if agent == "sac":
-      action, _ = algo.actor.apply(
-        ts.actor_ts.params, batch.obs, rng_sample, method="action_log_prob"
-      )
+    if agent == "dqn":  # the target's value of the greedy action
+      q = jnp.max(algo.agent.apply(target, batch.obs), axis=-1)
     else:
-      action = algo.actor.apply(ts.actor_ts.params, batch.obs)
-    q = algo.vmap_critic(target, batch.obs, action)
+      if agent == "sac":
+        action, _ = algo.actor.apply(
+          ts.actor_ts.params, batch.obs, rng_sample, method="action_log_prob"
+        )
+      else:
+        action = algo.actor.apply(ts.actor_ts.params, batch.obs)
+      q = algo.vmap_critic(target, batch.obs, action)
     return {
       "return": returns.mean(),
       "rate_mean": stats["rate_mean"],
@@ -532,10 +556,12 @@ def critic_jumps(study: ReplayStudy) -> dict[str, np.ndarray]:
   def run(prob, key):
     agent = algo.replace(nu=jnp.inf, env_params=algo.env_params.replace(prob=prob))
 
+    online_field, target_field = CRITICS[study.agent]
+
     def body(ts, _):
-      before, target = ts.critic_ts.params, ts.critic_target_params
+      before, target = getattr(ts, online_field).params, getattr(ts, target_field)
       ts = agent.train_iteration(ts)
-      after = ts.critic_ts.params
+      after = getattr(ts, online_field).params
 
       def mean_square(a, b):
         return jnp.stack(
@@ -641,7 +667,9 @@ def _rerun_argv(study: ReplayStudy, out_dir: Path) -> list[str]:
     "--seeds", str(study.seeds), "--first-seed", str(study.first_seed),
     "--prob", f"{study.prob:g}", "--scale", f"{study.scale:g}", "--tau", f"{study.tau:g}",
     "--rule", study.rule, "--learning-starts", str(study.learning_starts),
-    *(["--outlier", study.outlier] if study.outlier != "scale" else []), "--out", str(out_dir),
+    *(["--outlier", study.outlier] if study.outlier != "scale" else []),
+    *(["--target-every", str(study.target_every)] if study.target_every != 1 else []),
+    "--out", str(out_dir),
   ]  # fmt: skip
 
 
@@ -681,6 +709,9 @@ def main(argv: list[str] | None = None) -> int:
                  help="the outlier model (default scale: r -> scale * r); " + "; ".join(
                    f"{name}: {text}" for name, text in OUTLIERS.items()))  # fmt: skip
   r.add_argument("--tau", type=_rate, default=0.005, help="target rate, in (0, 1] (default 0.005)")
+  r.add_argument("--target-every", type=int, default=1, metavar="N",
+                 help="update the target every N steps (rejax's target_update_freq; DQN's"
+                 " periodic hard copy: --tau 1 --target-every N); default 1")  # fmt: skip
   r.add_argument("--rule", choices=tuple(tsoft_jax.RULES), default="paper",
                  help="t-soft's rule (default: the paper's)")  # fmt: skip
   r.add_argument("--learning-starts", type=int, default=LEARNING_STARTS,

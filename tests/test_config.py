@@ -119,11 +119,12 @@ def test_one_task_table_serves_both_agent_families():
   from experiments.config import REPLAY_TASKS, TASK_TABLE, TASKS, task_spec
 
   assert TASKS == ("swingup", "double_pendulum", "halfcheetah", "ant", "cartpole")
-  assert REPLAY_TASKS == ("halfcheetah", "ant", "pendulum")
+  assert REPLAY_TASKS == ("halfcheetah", "ant", "pendulum", "cartpole_v1", "breakout_minatar")
   assert set(TASK_TABLE) == set(TASKS) | set(REPLAY_TASKS)
   assert task_spec("halfcheetah") is task_spec("halfcheetah", replay=True)
-  assert task_spec("pendulum", replay=True).replay == ("Pendulum-v1", None, 16)
-  assert task_spec("ant", replay=True).replay == ("brax/ant", "spring", 4)
+  assert task_spec("pendulum", replay=True).replay == ("Pendulum-v1", None, 16, False)
+  assert task_spec("ant", replay=True).replay == ("brax/ant", "spring", 4, False)
+  assert task_spec("cartpole_v1", replay=True).replay == ("CartPole-v1", None, 16, True)
   with pytest.raises(ValueError, match="valid: swingup, double_pendulum"):
     task_spec("pendulum")  # the online actor-critic does not run it
   with pytest.raises(ValueError, match="valid: halfcheetah, ant, pendulum"):

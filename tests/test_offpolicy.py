@@ -100,7 +100,18 @@ def test_each_outlier_model_is_the_clean_task_at_zero_and_what_it_says_at_one(mo
 @pytest.mark.parametrize(
   ("change", "message"),
   [
-    ({"agent": "ppo"}, "unknown agent 'ppo'; valid: sac, td3"),
+    ({"agent": "ppo"}, "unknown agent 'ppo'; valid: sac, td3, dqn"),
+    (
+      {"agent": "dqn"},
+      "dqn does not run pendulum (its actions are continuous); valid tasks for"
+      " dqn: cartpole_v1, breakout_minatar",
+    ),
+    (
+      {"task": "cartpole_v1"},
+      "sac does not run cartpole_v1 (its actions are discrete); valid"
+      " tasks for sac: halfcheetah, ant, pendulum",
+    ),
+    ({"target_every": 0}, "target_every must be a positive integer"),
     ({"task": "hopper"}, "unknown task 'hopper'; valid:"),
     ({"rule": "mine"}, "unknown rule 'mine'; valid: paper"),
     ({"steps": 0}, "steps must be a positive integer"),
@@ -323,3 +334,26 @@ def test_jumps_measures_the_online_critic_against_the_clean_run(tmp_path):
   table = (out / "jumps.md").read_text()
   assert "python -m experiments offpolicy jumps --agent sac" in table
   assert "| delta2 | clean |" in table
+
+
+def test_dqn_periodic_hard_copy_study_runs_with_both_methods_the_same(tmp_path):
+  """DQN on gymnax's CartPole-v1 from the command line, with the periodic hard copy (tau = 1
+  every 64 steps) and the sign outliers: at tau = 1 the t-soft update is the copy, so the
+  soft and t-soft rows are the same numbers, and config.json says what ran."""
+  out = tmp_path / "dqn_cartpole"
+  argv = ["run", "--agent", "dqn", "--task", "cartpole_v1", "--steps", "512", "--eval-every",
+          "256", "--seeds", "1", "--learning-starts", "256", "--tau", "1", "--target-every",
+          "64", "--outlier", "sign", "--prob", "0.05", "--quiet", "--out", str(out)]  # fmt: skip
+  assert offpolicy.main(argv) == 0
+  rows = report.read_csv(out / "evals.csv")
+  assert len(rows) == 2 * 2 * 3  # soft / t-soft x clean / outliers x 3 evaluations
+  key = lambda r: (r["corruption"], r["eval"])
+  soft = {key(r): r for r in rows if r["method"] == "soft"}
+  tsoft = {key(r): r for r in rows if r["method"] == "t-soft"}
+  for k, row in soft.items():
+    for field in ("return", "rate_mean", "divergence", "q_target"):
+      assert row[field] == tsoft[k][field], (k, field)
+  assert {float(r["rate_mean"]) for r in rows} == {1.0}
+  ran = json.loads((out / "config.json").read_text())
+  assert ran["study"]["target_every"] == 64 and ran["study"]["corruption"]["name"] == "sign"
+  assert "--target-every 64" in ran["rerun"] and "--outlier sign" in ran["rerun"]
