@@ -808,8 +808,9 @@ def save_sharded_checkpoint(out_dir: Path, carry: Any, chunks: int) -> None:
     os.replace(pending, final)
     for old in _sharded_steps(out_dir)[:-2]:  # the latest chunk and the one before it
       shutil.rmtree(folder / str(old), ignore_errors=True)
-    for stale in folder.glob("*.tmp"):  # chunks a killed run had begun
-      shutil.rmtree(stale, ignore_errors=True)
+    for stale in folder.glob("*.tmp"):  # chunks a killed run had begun (not the next one:
+      if int(stale.name.split(".")[0]) <= chunks:  # the others may be writing it already)
+        shutil.rmtree(stale, ignore_errors=True)
 
 
 STEP_FILE = "step.json"  # in a chunk's folder: the structure, the topology, the writer

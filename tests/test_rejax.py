@@ -25,11 +25,13 @@ from tsoft_jax.rejax import TSoftDQN, TSoftIQN, TSoftSAC, TSoftTD3  # noqa: E402
 # 128 steps.
 SHORT = dict(env="Pendulum-v1", total_timesteps=512, eval_freq=256, fill_buffer=128, polyak=0.995)
 DISCRETE = {**SHORT, "env": "CartPole-v1"}
+# IQN with fewer quantile samples than rejax's 64 and 64: the same code, a shorter test.
+FEW_QUANTILES = {**DISCRETE, "num_tau_samples": 16, "num_tau_prime_samples": 16}
 AGENTS = {
   "sac": (TSoftSAC, rejax.SAC, SHORT, {"critic_target_tsoft"}),
   "td3": (TSoftTD3, rejax.TD3, SHORT, {"critic_target_tsoft", "actor_target_tsoft"}),
   "dqn": (TSoftDQN, rejax.DQN, DISCRETE, {"q_target_tsoft"}),
-  "iqn": (TSoftIQN, rejax.IQN, DISCRETE, {"q_target_tsoft"}),
+  "iqn": (TSoftIQN, rejax.IQN, FEW_QUANTILES, {"q_target_tsoft"}),
 }
 
 
