@@ -588,15 +588,23 @@ def critic_jumps(study: ReplayStudy) -> dict[str, np.ndarray]:
   }
 
 
+JUMP_WINDOW = 500  # updates: the clean run's median is taken per window (Delta^2 trends)
+
+
 def jump_summary(measured: dict[str, np.ndarray]) -> list[dict]:
   """Per measure and condition: the quantiles of every update's value over the clean run's
-  median for the same seed and leaf (updates after learning starts, pooled over seeds and
-  leaves), and the share of updates at or above `JUMP_THRESHOLD` times it."""
+  median for the same seed, leaf and window of `JUMP_WINDOW` updates (updates after learning
+  starts, pooled over seeds, leaves and windows; a window's median follows the slow trend
+  of Delta^2 over training, so that what stands out is a jump), and the share of updates at
+  or above `JUMP_THRESHOLD` times it."""
   rows = []
   for measure in ("delta2", "step2"):
     values = measured[measure][:, :, measured["learning"], :]  # (condition, seed, update, leaf)
-    scale = np.median(values[0], axis=1, keepdims=True)  # the clean run's, per seed and leaf
-    relative = values / np.maximum(scale[None], np.finfo(np.float32).tiny)
+    windows = max(1, values.shape[2] // JUMP_WINDOW)
+    values = values[:, :, : windows * (values.shape[2] // windows)]
+    shaped = values.reshape(*values.shape[:2], windows, -1, values.shape[-1])
+    scale = np.median(shaped[0], axis=2, keepdims=True)  # the clean run's, per seed, window, leaf
+    relative = shaped / np.maximum(scale[None], np.finfo(np.float32).tiny)
     for condition, name in enumerate(("clean", "outliers")):
       pooled = relative[condition].ravel()
       rows.append({
@@ -605,6 +613,7 @@ def jump_summary(measured: dict[str, np.ndarray]) -> list[dict]:
         **{f"q{q * 100:g}": float(np.quantile(pooled, q)) for q in JUMP_QUANTILES},
         "share_jumps": float(np.mean(pooled >= JUMP_THRESHOLD)),
         "updates": int(values.shape[2]),
+        "window": int(values.shape[2] // windows),
       })  # fmt: skip
   return rows
 
@@ -630,8 +639,9 @@ def write_jumps(study: ReplayStudy, out_dir: Path) -> Path:
     f" {study.prob:g}, scale {study.scale:g}). Effect on the expected target:"
     f" {OUTLIER_EFFECTS[study.outlier]}.",
     "",
-    "Each update's value over the clean run's median for the same seed and critic leaf,"
-    f" pooled; `jumps`: the share at or above {JUMP_THRESHOLD:g} times it. `delta2`:"
+    "Each update's value over the clean run's median for the same seed, critic leaf and"
+    f" window of {JUMP_WINDOW} updates, pooled; `jumps`: the share at or above"
+    f" {JUMP_THRESHOLD:g} times it. `delta2`:"
     " mean((theta - phi)^2), online after its update against the target (eq. 9, what"
     " t-soft reads); `step2`: mean((theta_after - theta_before)^2), the update itself.",
     "",
