@@ -22,8 +22,8 @@ import tsoft_jax  # noqa: E402
 from tsoft_jax.rejax import TSoftDQN, TSoftIQN, TSoftSAC, TSoftTD3  # noqa: E402
 
 # Short runs on gymnax's Pendulum (CartPole for the discrete agents): learning starts after
-# 128 steps.
-SHORT = dict(env="Pendulum-v1", total_timesteps=512, eval_freq=256, fill_buffer=128, polyak=0.995)
+# 128 steps; two evaluations (before and after), 128 episodes each, are most of a run.
+SHORT = dict(env="Pendulum-v1", total_timesteps=512, eval_freq=512, fill_buffer=128, polyak=0.995)
 DISCRETE = {**SHORT, "env": "CartPole-v1"}
 # IQN with fewer quantile samples than rejax's 64 and 64: the same code, a shorter test.
 FEW_QUANTILES = {**DISCRETE, "num_tau_samples": 16, "num_tau_prime_samples": 16}
@@ -90,7 +90,7 @@ def test_readme_dqn_snippet_runs():
   """The README's DQN block: soft and t-soft DQN on CartPole, 2 seeds, one program."""
   scope = _readme_run("rejax-dqn")
   returns, ts = scope["returns"], scope["ts"]
-  assert returns.shape == (2, 2, 3, 128)  # (nu, seed, evaluation, episode)
+  assert returns.shape == (2, 2, 2, 128)  # (nu, seed, evaluation, episode)
   assert np.all(np.isfinite(returns))
   rate = np.asarray(tsoft_jax.tsoft_statistics(ts.q_target_tsoft)["rate_mean"])
   np.testing.assert_array_equal(rate[0], np.float32(0.005))  # nu = inf: tau itself
