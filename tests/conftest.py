@@ -64,6 +64,9 @@ def pytest_configure(config):
 # The files that take longest (`--durations`, 2026-12-20), in that order, before the rest:
 # with `--dist loadfile` a long file that a worker starts last keeps it busy after the other
 # worker has run out of files (the first CI with test_distributed.py: 4 minutes of that).
+# xdist keeps this order only with `--no-loadscope-reorder` (pyproject's addopts): by
+# default it sends the files with the most tests first, and test_distributed.py (5 tests)
+# started 11 minutes into a CI of 14 min 25 s (2026-12-21).
 SLOW_FIRST = (
   "test_distributed.py", "test_study.py", "test_train.py", "test_pybullet_fidelity.py",
   "test_reference_run.py", "test_rejax.py", "test_offpolicy.py", "test_envs.py", "test_wheel.py",
