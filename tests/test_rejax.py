@@ -1,8 +1,9 @@
-"""tsoft_jax.rejax: rejax's SAC, TD3, DQN and IQN with t-soft targets.
+"""tsoft_jax.rejax: rejax's SAC, TD3 and DQN with t-soft targets.
 
-nu = inf is rejax's own agent to the bit, and so is DQN's periodic hard copy (tau = 1) at
-any nu; the t-soft statistics survive rejax's vmap over
-seeds and over nu; and tau_i follow from the start of learning at a replay agent's tau = 0.005.
+nu = inf is rejax's own agent to the bit (DQN's periodic hard copy, where soft and t-soft
+are the same numbers, is tested in tests/test_offpolicy.py); the t-soft statistics survive
+rejax's vmap over seeds and over nu; and tau_i follow from the start of learning at a replay
+agent's tau = 0.005.
 A vmapped lane is not compared with a single run: vmap reorders float work, and over a
 learning run that grows (rejax's own SAC: 0.045 between a vmapped lane's first critic bias and
 the single run's after 2,048 steps).
@@ -19,19 +20,16 @@ import pytest
 rejax = pytest.importorskip("rejax")
 
 import tsoft_jax  # noqa: E402
-from tsoft_jax.rejax import TSoftDQN, TSoftIQN, TSoftSAC, TSoftTD3  # noqa: E402
+from tsoft_jax.rejax import TSoftDQN, TSoftSAC, TSoftTD3  # noqa: E402
 
 # Short runs on gymnax's Pendulum (CartPole for the discrete agents): learning starts after
 # 128 steps; two evaluations (before and after), 128 episodes each, are most of a run.
 SHORT = dict(env="Pendulum-v1", total_timesteps=512, eval_freq=512, fill_buffer=128, polyak=0.995)
 DISCRETE = {**SHORT, "env": "CartPole-v1"}
-# IQN with fewer quantile samples than rejax's 64 and 64: the same code, a shorter test.
-FEW_QUANTILES = {**DISCRETE, "num_tau_samples": 16, "num_tau_prime_samples": 16}
 AGENTS = {
   "sac": (TSoftSAC, rejax.SAC, SHORT, {"critic_target_tsoft"}),
   "td3": (TSoftTD3, rejax.TD3, SHORT, {"critic_target_tsoft", "actor_target_tsoft"}),
   "dqn": (TSoftDQN, rejax.DQN, DISCRETE, {"q_target_tsoft"}),
-  "iqn": (TSoftIQN, rejax.IQN, FEW_QUANTILES, {"q_target_tsoft"}),
 }
 
 
@@ -61,19 +59,6 @@ def test_nu_inf_is_rejax_number_for_number(agent):
     jax.tree.leaves(getattr(mine, target))[0], jax.tree.leaves(getattr(initial, target))[0]
   )
   assert set(mine.__dataclass_fields__) - set(their.__dataclass_fields__) == extra_fields
-
-
-def test_dqn_periodic_hard_copy_is_rejax_at_any_nu():
-  """DQN's periodic hard copy (polyak = 0: tau = 1, every 64 steps) is rejax's, number for
-  number, at the paper's nu = 1 too: at tau = 1 the t-soft update is the copy."""
-  hard = {**DISCRETE, "polyak": 0.0, "target_update_freq": 64}
-  key = jax.random.PRNGKey(5)
-  mine, my_eval = jax.jit(TSoftDQN.create(nu=1.0, **hard).train)(key)
-  their, their_eval = jax.jit(rejax.DQN.create(**hard).train)(key)
-  _same_numbers(mine, their)
-  chex.assert_trees_all_equal(my_eval, their_eval)
-  rates = tsoft_jax.tsoft_statistics(mine.q_target_tsoft)
-  assert float(rates["rate_mean"]) == 1.0
 
 
 @functools.cache

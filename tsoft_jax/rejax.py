@@ -1,12 +1,12 @@
-"""t-soft target networks for rejax's SAC, TD3, DQN and IQN (the extra `tsoft_jax[rejax]`).
+"""t-soft target networks for rejax's SAC, TD3 and DQN (the optional extra `tsoft_jax[rejax]`).
 
 rejax (https://github.com/keraJLi/rejax) updates every target network through one hook,
 `TargetNetworkMixin.maybe_update_target_params`: Polyak averaging,
 `phi <- polyak phi + (1 - polyak) theta`, every `target_update_freq` environment steps.
-`TSoftSAC`, `TSoftTD3`, `TSoftDQN` and `TSoftIQN` are rejax's own agents with that step
+`TSoftSAC`, `TSoftTD3` and `TSoftDQN` are rejax's own agents with that step
 replaced by the t-soft update (`tsoft_jax.tsoft_incremental_update`): the train state
 carries a `TSoftState` beside each target (`critic_target_tsoft`, for TD3 also
-`actor_target_tsoft`, for DQN and IQN `q_target_tsoft`), and everything else -- networks,
+`actor_target_tsoft`, for DQN `q_target_tsoft`), and everything else -- networks,
 losses, replay, exploration, evaluation -- is rejax's.
 
 DQN's periodic hard copy is rejax's `polyak = 0` every `target_update_freq` steps: tau = 1,
@@ -46,7 +46,6 @@ import jax.numpy as jnp
 from flax import struct
 from rejax.algos.algorithm import register_init
 from rejax.algos.dqn import DQN
-from rejax.algos.iqn import IQN
 from rejax.algos.mixins import TargetNetworkMixin
 from rejax.algos.sac import SAC
 from rejax.algos.td3 import TD3
@@ -55,7 +54,7 @@ from tsoft_jax._rule import RULES
 from tsoft_jax._types import TSoftState
 from tsoft_jax._update import init_tsoft_state, tsoft_incremental_update
 
-__all__ = ["TSoftDQN", "TSoftIQN", "TSoftSAC", "TSoftTD3", "TSoftTargetMixin"]
+__all__ = ["TSoftDQN", "TSoftSAC", "TSoftTD3", "TSoftTargetMixin"]
 
 
 class TSoftTargetMixin(TargetNetworkMixin):
@@ -164,11 +163,5 @@ class TSoftTD3(TSoftTargetMixin, TD3):
 
 class TSoftDQN(TSoftTargetMixin, DQN):
   """rejax's DQN (double DQN by default, `ddqn`) with a t-soft target of its Q-network."""
-
-  TARGETS: ClassVar[tuple[tuple[str, str], ...]] = (("q_ts", "q_target_params"),)
-
-
-class TSoftIQN(TSoftTargetMixin, IQN):
-  """rejax's IQN (implicit quantile network) with a t-soft target of its Q-network."""
 
   TARGETS: ClassVar[tuple[tuple[str, str], ...]] = (("q_ts", "q_target_params"),)
