@@ -322,13 +322,16 @@ def _with_buffer(carry: ReplayCarry, buffer) -> ReplayCarry:
   return carry.replace(train_state={**carry.train_state, "replay_buffer": buffer})
 
 
-def _iterations_per_eval(algo) -> int:
-  """rejax's `train_iteration`s between two evaluations (as `Algorithm.train` counts them:
-  TD3's iteration is `policy_delay` environment steps)."""
+def _steps_per_iteration(algo) -> int:
+  """Environment steps in one rejax `train_iteration` (TD3's is `policy_delay` steps)."""
   from rejax.algos.td3 import TD3
 
-  steps_per_iteration = algo.num_envs * (algo.policy_delay if isinstance(algo, TD3) else 1)
-  return int(np.ceil(algo.eval_freq / steps_per_iteration))
+  return algo.num_envs * (algo.policy_delay if isinstance(algo, TD3) else 1)
+
+
+def _iterations_per_eval(algo) -> int:
+  """rejax's `train_iteration`s between two evaluations (as `Algorithm.train` counts them)."""
+  return int(np.ceil(algo.eval_freq / _steps_per_iteration(algo)))
 
 
 @functools.lru_cache(maxsize=4)
@@ -547,11 +550,8 @@ def critic_jumps(study: ReplayStudy) -> dict[str, np.ndarray]:
   shape (2 conditions: clean, outliers; seeds; updates; leaves), and `learning`, which
   iterations updated (after `learning_starts`).
   """
-  from rejax.algos.td3 import TD3
-
   algo, _ = make_study(study)
-  per_iteration = algo.num_envs * (algo.policy_delay if isinstance(algo, TD3) else 1)
-  iterations = int(np.ceil(study.steps / per_iteration))
+  iterations = int(np.ceil(study.steps / _steps_per_iteration(algo)))
 
   def run(prob, key):
     agent = algo.replace(nu=jnp.inf, env_params=algo.env_params.replace(prob=prob))
