@@ -99,19 +99,37 @@ def one_process(tmp_path_factory) -> Path:
 def test_two_processes_killed_and_resumed_write_one_process_csvs_byte_for_byte(
   one_process, tmp_path
 ):
-  """Two processes of one device each; process 1 is killed (SIGKILL, its whole process
-  group: a lost node) after the first complete checkpoint, and process 0 ends in one line.
-  The same two commands resume; process 1 alone is preempted (SIGTERM) once they have saved
-  a chunk, and both stop after the same chunk, saved, process 0 saying so in one line.
-  Resumed, process 1's disk fills (ENOSPC injected at its writes' fsync: a real full disk
-  would fail both), and both stop in the same line, the chunk before kept. Process 1's
-  file of that chunk is then damaged, and the same commands again name it, go back a chunk
-  and finish the study with the CSVs of one process with two devices, byte for
-  byte (the per-device programs are the same). One test for all: each launch compiles."""
+  """Two processes of one device each. Process 1's disk fills at its second checkpoint
+  (ENOSPC injected at its writes' fsync: a real full disk would fail both), and both stop in
+  the same line, the chunk before kept. The same two commands resume; process 1 is killed
+  (SIGKILL, its whole process group: a lost node) after their first checkpoint, and process
+  0 ends in one line. Resumed, process 1 alone is preempted (SIGTERM) once they have saved a
+  chunk, and both stop after the same chunk, saved, process 0 saying so in one line. Process
+  1's file of that chunk is then damaged, and the same commands again name it, go back a
+  chunk and finish the study with the CSVs of one process with two devices, byte for byte
+  (the per-device programs are the same). One test for all: each launch compiles."""
   out = tmp_path / "two"
-  first, second = _two_processes(out)
   steps = out / "checkpoint.shards"
-  _wait_until(lambda: _steps(steps))
+  # Process 1's disk is full for the second chunk it saves (injected): both stop there in the
+  # same line, none waits for the other, the chunk before is kept and nothing half written
+  # is left.
+  site = tmp_path / "site"
+  site.mkdir()
+  (site / "sitecustomize.py").write_text(FULL_DISK_HOOK)
+  (site / "full").write_text("2")
+  (code0, _, err0), (code1, _, err1) = (_finish(p) for p in _two_processes(out, site))
+  assert (code0, code1) == (1, 1), (err0 + err1)[-3000:]
+  line = (
+    f"error: could not write the checkpoint after chunk 2 to {steps} (process 1: No space left"
+    " on device); the checkpoint after chunk 1 is kept: free space (or fix the folder) and run"
+    " the same command again on every process to resume"
+  )
+  assert err0.strip().splitlines()[-1] == line and err1.strip().splitlines()[-1] == line
+  assert "Traceback" not in err0 + err1 and "Check failure" not in err0 + err1
+  assert sorted(p.name for p in steps.iterdir()) == ["1"]
+  # The same commands resume; process 1 is killed once they have saved a chunk of their own.
+  first, second = _two_processes(out)
+  _wait_until(lambda: _steps(steps)[-1] > 1)
   os.killpg(second.pid, signal.SIGKILL)  # as a lost node: the command and its study
   killed = time.time()
   code, _, err = _finish(first, timeout=180)
@@ -134,31 +152,13 @@ def test_two_processes_killed_and_resumed_write_one_process_csvs_byte_for_byte(
   second.send_signal(signal.SIGTERM)
   (code0, _, err0), (code1, out1, err1) = _finish(first), _finish(second)
   assert (code0, code1) == (143, 143), (err0 + err1)[-3000:]
-  stopped = _steps(steps)[-1]
-  assert 7 > stopped > restored  # two chunks left for the full disk
+  kept = _steps(steps)[-1]
+  assert 8 > kept > restored  # a chunk left to resume
   assert err0.strip().splitlines()[-1] == (
-    f"stopped by SIGTERM: the checkpoint after chunk {stopped} is in {out}; run the same"
+    f"stopped by SIGTERM: the checkpoint after chunk {kept} is in {out}; run the same"
     " command again to resume"
   )
   assert out1 == "" and "stopped by" not in err1 and "Traceback" not in err1
-  # Resumed again, process 1's disk is full for the second chunk it saves (injected): both
-  # stop there in the same line, none waits for the other, the chunk before is kept and
-  # nothing half written is left.
-  site = tmp_path / "site"
-  site.mkdir()
-  (site / "sitecustomize.py").write_text(FULL_DISK_HOOK)
-  kept = stopped + 1
-  (site / "full").write_text(str(kept + 1))
-  (code0, _, err0), (code1, _, err1) = (_finish(p) for p in _two_processes(out, site))
-  assert (code0, code1) == (1, 1), (err0 + err1)[-3000:]
-  line = (
-    f"error: could not write the checkpoint after chunk {kept + 1} to {steps} (process 1: No"
-    f" space left on device); the checkpoint after chunk {kept} is kept: free space (or fix"
-    " the folder) and run the same command again on every process to resume"
-  )
-  assert err0.strip().splitlines()[-1] == line and err1.strip().splitlines()[-1] == line
-  assert "Traceback" not in err0 + err1 and "Check failure" not in err0 + err1
-  assert sorted(p.name for p in steps.iterdir()) == [str(kept - 1), str(kept)]
   # Process 1's file of the latest chunk is damaged (a flipped byte): the same command on
   # both processes names it in one line and resumes from the chunk before, to the end.
   shard = steps / str(kept) / "process_1.msgpack"

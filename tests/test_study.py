@@ -95,6 +95,13 @@ def test_cli_runs_a_tiny_study_end_to_end(tmp_path, capsys):
   assert cli.main(["plot", str(out)]) == 0 and cli.main(["report", str(out)]) == 0
   assert cli.main(["run", *TINY, "--out", str(out)]) == 0
   assert read(out / "scores.csv") == before
+  # A folder written before the step cap existed (no max_steps in its config.json) is the
+  # same study: the same command takes it as finished.
+  config = json.loads((out / "config.json").read_text())
+  del config["study"]["task"]["max_steps"]
+  (out / "config.json").write_text(json.dumps(config))
+  assert cli.main(["run", *TINY, "--out", str(out)]) == 0
+  assert read(out / "scores.csv") == before
   # The config.json reruns the same study.
   again = tmp_path / "again"
   assert (
@@ -152,14 +159,7 @@ def test_a_step_cap_ends_every_agent_at_its_cap(tmp_path):
   del config["study"]["task"]["max_steps"]
   (out / "config.json").write_text(json.dumps(config))
   assert cli.main([*argv, "--max-steps", "23"]) == 2  # another study: the cap differs
-  before = read(out / "scores.csv")
-  plain = tmp_path / "plain"
-  assert cli.main(["run", *TINY, "--out", str(plain)]) == 0
-  config = json.loads((plain / "config.json").read_text())
-  del config["study"]["task"]["max_steps"]
-  (plain / "config.json").write_text(json.dumps(config))
-  assert cli.main(["run", *TINY, "--out", str(plain)]) == 0
-  assert read(out / "scores.csv") == before
+  # (An uncapped folder of that age resumes: test_cli_runs_a_tiny_study_end_to_end.)
 
 
 def test_ctrl_c_leaves_a_usable_checkpoint(tmp_path, monkeypatch):
