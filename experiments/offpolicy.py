@@ -127,6 +127,25 @@ class CorruptedRewards:
     return self.env.observation_space(params.inner)
 
 
+def method_name(nu: float) -> str:
+  """A study's name for the method of t-soft's `nu`: soft (inf), t-soft (the paper's nu = 1)
+  or t-soft at another nu (evals.csv's "method" column)."""
+  if math.isinf(nu):
+    return "soft"
+  return "t-soft" if nu == NU_TSOFT else f"t-soft nu={nu:g}"
+
+
+def parse_nus(text: str) -> tuple[float, ...]:
+  """'inf,1,0.3' -> (inf, 1.0, 0.3); ValueError for anything else."""
+  try:
+    nus = tuple(float(part) for part in text.split(","))
+  except ValueError:
+    raise ValueError(f"nu must be comma-separated numbers or inf, got {text!r}") from None
+  if not all(nu > 0 for nu in nus) or len(set(nus)) != len(nus):
+    raise ValueError(f"nu must be distinct values > 0 (inf: soft), got {text!r}")
+  return nus
+
+
 class ReplayStudy(NamedTuple):
   """One replay-agent study: soft and t-soft x clean and corrupted x seeds of one
   (agent, task). Hashable: the engine compiles one program per study without its seeds."""
@@ -144,6 +163,7 @@ class ReplayStudy(NamedTuple):
   learning_starts: int = LEARNING_STARTS
   outlier: str = "scale"
   target_every: int = 1  # rejax's target_update_freq: DQN's hard copy is tau = 1 every N
+  nus: tuple[float, ...] = (math.inf, NU_TSOFT)  # the methods: inf is soft, the rest t-soft
 
   def check(self) -> None:
     """Raises ValueError, naming the field and the valid values, for a study that cannot run."""
@@ -173,11 +193,14 @@ class ReplayStudy(NamedTuple):
       raise ValueError(f"prob must be a probability in [0, 1], got {self.prob!r}")
     if not 0.0 < self.tau <= 1.0:
       raise ValueError(f"tau must be in (0, 1], got {self.tau!r}")
+    nus = tuple(self.nus)
+    if not nus or len(set(nus)) != len(nus) or not all(nu > 0 for nu in nus):
+      raise ValueError(f"nus must be distinct values > 0 (inf: soft), got {self.nus!r}")
 
   @property
   def grid(self) -> list[tuple[float, float, int]]:
     """(nu, corruption probability, seed) per agent, in the carry's order."""
-    conditions = [(nu, p) for nu in (math.inf, NU_TSOFT) for p in (0.0, self.prob)]
+    conditions = [(nu, p) for nu in self.nus for p in (0.0, self.prob)]
     seeds = range(self.first_seed, self.first_seed + self.seeds)
     return [(nu, p, s) for nu, p in conditions for s in seeds]
 
@@ -199,7 +222,12 @@ class ReplayStudy(NamedTuple):
       seeds=self.seeds,
       first_seed=self.first_seed,
       tau=self.tau,
-      nu_tsoft=NU_TSOFT,
+      # The first study's methods (soft, t-soft at the paper's nu) are described as they were.
+      **(
+        {"nu_tsoft": NU_TSOFT}
+        if tuple(self.nus) == (math.inf, NU_TSOFT)
+        else {"methods": [method_name(nu) for nu in self.nus]}
+      ),
       rule=self.rule,
       corruption=dict(
         prob=self.prob,
@@ -339,8 +367,9 @@ def replay_family(study: ReplayStudy) -> engine.Family:
   """The study's `engine.Family`: one chunk is rejax's `eval_iteration` (the steps between
   two evaluations, then the evaluation), so a chunked run is rejax's one-call `train`.
 
-  Build it from a study with `seeds=1, first_seed=0`: the keys are traced inputs, so every
-  seed count and part shares the family (the program is compiled per agent count).
+  Build it from a study with `seeds=1, first_seed=0, nus=(inf,)`: the keys and nu are
+  traced inputs, so every seed count, part and set of nu shares the family (the program is
+  compiled per agent count).
   """
   algo, _ = make_study(study)
   chunks = int(np.ceil(algo.total_timesteps / algo.eval_freq))
@@ -435,7 +464,7 @@ def write_evals(path: Path, study: ReplayStudy, evals: np.ndarray) -> Path:
     writer = csv.writer(f)
     writer.writerow(["agent", "task", "method", "corruption", "seed", "eval", "step", *EVAL_FIELDS])
     for i, (nu, p, seed) in enumerate(study.grid):
-      method = "soft" if math.isinf(nu) else "t-soft"
+      method = method_name(nu)
       for k in range(evals.shape[1]):
         row = [float(v) for v in evals[i, k]]
         writer.writerow(
@@ -477,7 +506,7 @@ def run(
       versions=("rejax", "gymnax"),
       results_file=EVALS_FILE,
     )
-    family = replay_family(study._replace(seeds=1, first_seed=0))
+    family = replay_family(study._replace(seeds=1, first_seed=0, nus=(math.inf,)))
     outcome = engine.run(
       family, study.agent_inputs(), out_dir, write, progress=progress, max_chunks=max_chunks
     )
@@ -679,6 +708,8 @@ def _rerun_argv(study: ReplayStudy, out_dir: Path) -> list[str]:
     "--rule", study.rule, "--learning-starts", str(study.learning_starts),
     *(["--outlier", study.outlier] if study.outlier != "scale" else []),
     *(["--target-every", str(study.target_every)] if study.target_every != 1 else []),
+    *(["--nu", ",".join(f"{nu:g}" for nu in study.nus)]
+      if tuple(study.nus) != (math.inf, NU_TSOFT) else []),
     "--out", str(out_dir),
   ]  # fmt: skip
 
@@ -691,6 +722,13 @@ def _rate(text: str) -> float:
   if not 0.0 < value <= 1.0:
     raise argparse.ArgumentTypeError(f"expected a rate in (0, 1], got {text!r}")
   return value
+
+
+def _nus(text: str) -> tuple[float, ...]:
+  try:
+    return parse_nus(text)
+  except ValueError as error:
+    raise argparse.ArgumentTypeError(str(error)) from None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -724,6 +762,10 @@ def main(argv: list[str] | None = None) -> int:
                  " periodic hard copy: --tau 1 --target-every N); default 1")  # fmt: skip
   r.add_argument("--rule", choices=tuple(tsoft_jax.RULES), default="paper",
                  help="t-soft's rule (default: the paper's)")  # fmt: skip
+  r.add_argument("--nu", type=_nus, default=(math.inf, NU_TSOFT), dest="nus",
+                 help="the methods, by t-soft's nu, comma-separated: inf is soft (rejax's"
+                 " agent), any other value t-soft (default inf,1: soft and the paper's"
+                 " t-soft)")  # fmt: skip
   r.add_argument("--learning-starts", type=int, default=LEARNING_STARTS,
                  help="environment steps before the first update (rejax's fill_buffer;"
                  " default 2048)")  # fmt: skip

@@ -112,6 +112,9 @@ def test_each_outlier_model_is_the_clean_task_at_zero_and_what_it_says_at_one(mo
       " tasks for sac: halfcheetah, ant, pendulum",
     ),
     ({"target_every": 0}, "target_every must be a positive integer"),
+    ({"nus": ()}, "nus must be distinct values > 0 (inf: soft), got ()"),
+    ({"nus": (1.0, 1.0)}, "nus must be distinct values > 0"),
+    ({"nus": (float("inf"), 0.0)}, "nus must be distinct values > 0"),
     ({"task": "hopper"}, "unknown task 'hopper'; valid:"),
     ({"rule": "mine"}, "unknown rule 'mine'; valid: paper"),
     ({"steps": 0}, "steps must be a positive integer"),
@@ -309,6 +312,29 @@ def test_robustness_verdicts_follow_which_method_stays_closer_to_clean():
   assert farther["return drop"]["verdict"] == "does not hold"
   same = {r["measure"]: r for r in report.robustness(_synthetic_rows(shift_tsoft=100.0))}
   assert same["return drop"]["verdict"] == "inconclusive"
+
+
+def test_a_study_of_other_nus_names_its_methods_and_shares_the_program(whole, tmp_path):
+  """`--nu inf,0.5`: soft and t-soft at nu = 0.5, in evals.csv's method column, config.json
+  and its rerun command; of the same width as the tiny study, it runs the same program, so
+  its soft agents are the tiny study's, bit for bit."""
+  out = tmp_path / "nus"
+  argv = ["run", "--agent", "sac", "--task", "pendulum", "--steps", "768", "--eval-every",
+          "256", "--seeds", "2", "--prob", "0.01", "--scale", "100", "--tau", "0.01", "--rule",
+          "mdrl", "--learning-starts", "256", "--nu", "inf,0.5", "--quiet",
+          "--out", str(out)]  # fmt: skip
+  assert offpolicy.main(argv) == 0
+  rows = report.read_csv(out / "evals.csv")
+  assert [m for m in dict.fromkeys(r["method"] for r in rows)] == ["soft", "t-soft nu=0.5"]
+  soft = [r for r in report.read_csv(whole) if r["method"] == "soft"]
+  assert [r for r in rows if r["method"] == "soft"] == soft
+  ran = json.loads((out / "config.json").read_text())
+  assert ran["study"]["methods"] == ["soft", "t-soft nu=0.5"] and "nu_tsoft" not in ran["study"]
+  assert "--nu inf,0.5" in ran["rerun"]
+  assert offpolicy.parse_nus("inf,1") == (float("inf"), 1.0)
+  for bad in ("1,x", "0.5,0.5", "-1"):
+    with pytest.raises(ValueError, match="nu must be"):
+      offpolicy.parse_nus(bad)
 
 
 def test_jumps_measures_the_online_critic_against_the_clean_run(tmp_path):
