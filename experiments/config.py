@@ -155,6 +155,19 @@ TASK_TABLE: dict[str, TaskSpec] = {
       online=False,
       replay=ReplayTask("CartPole-v1", eval_episodes=16, discrete=True),
     ),
+    # gymnax's Acrobot-v1 (500-step episodes, -1 per step until the tip swings above the
+    # bar; success: gym's reward threshold -100), DQN only.
+    TaskSpec(
+      "acrobot_v1",
+      env="Acrobot-v1",
+      episodes=100,
+      backend="gymnax",
+      in_paper=False,
+      success_score=-100.0,
+      episode_length=500,
+      online=False,
+      replay=ReplayTask("Acrobot-v1", eval_episodes=16, discrete=True),
+    ),
     TaskSpec(
       "breakout_minatar",
       env="Breakout-MinAtar",

@@ -200,7 +200,9 @@ class ReplayStudy(NamedTuple):
   @property
   def grid(self) -> list[tuple[float, float, int]]:
     """(nu, corruption probability, seed) per agent, in the carry's order."""
-    conditions = [(nu, p) for nu in self.nus for p in (0.0, self.prob)]
+    # prob = 0: clean runs only (a budget probe), not the clean runs twice.
+    probs = (0.0, self.prob) if self.prob > 0 else (0.0,)
+    conditions = [(nu, p) for nu in self.nus for p in probs]
     seeds = range(self.first_seed, self.first_seed + self.seeds)
     return [(nu, p, s) for nu, p in conditions for s in seeds]
 
@@ -746,7 +748,8 @@ def main(argv: list[str] | None = None) -> int:
   r.add_argument("--seeds", type=int, default=10)
   r.add_argument("--first-seed", type=int, default=0,
                  help="the first seed: a study may run as seed parts (default 0)")  # fmt: skip
-  r.add_argument("--prob", type=float, default=0.01, help="outlier probability (default 1%%)")
+  r.add_argument("--prob", type=float, default=0.01,
+                 help="outlier probability (default 1%%; 0: clean runs only)")  # fmt: skip
   r.add_argument(
     "--scale",
     type=float,

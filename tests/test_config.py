@@ -119,7 +119,8 @@ def test_one_task_table_serves_both_agent_families():
   from experiments.config import REPLAY_TASKS, TASK_TABLE, TASKS, task_spec
 
   assert TASKS == ("swingup", "double_pendulum", "halfcheetah", "ant", "cartpole")
-  assert REPLAY_TASKS == ("halfcheetah", "ant", "pendulum", "cartpole_v1", "breakout_minatar")
+  replay = ("halfcheetah", "ant", "pendulum", "cartpole_v1", "acrobot_v1", "breakout_minatar")
+  assert replay == REPLAY_TASKS
   assert set(TASK_TABLE) == set(TASKS) | set(REPLAY_TASKS)
   assert task_spec("halfcheetah") is task_spec("halfcheetah", replay=True)
   assert task_spec("pendulum", replay=True).replay == ("Pendulum-v1", None, 16, False)

@@ -4,6 +4,7 @@ import csv
 import json
 import re
 import shutil
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -104,7 +105,7 @@ def test_each_outlier_model_is_the_clean_task_at_zero_and_what_it_says_at_one(mo
     (
       {"agent": "dqn"},
       "dqn does not run pendulum (its actions are continuous); valid tasks for"
-      " dqn: cartpole_v1, breakout_minatar",
+      " dqn: cartpole_v1, acrobot_v1, breakout_minatar",
     ),
     (
       {"task": "cartpole_v1"},
@@ -170,7 +171,7 @@ def test_a_tiny_study_runs_and_reports(whole, tmp_path):
   summary = report.write_report(tmp_path).read_text()
   # Each row's final scores: per seed the mean clean return of the last two evaluations (of
   # 4), then the mean and 95% CI over seeds, as the report prints them.
-  for corruption, label in ((0.0, "clean"), (0.01, "corrupted (0.01)")):
+  for corruption, label in ((0.0, "clean"), (0.01, "r → 100 r at 0.01")):
     cells = []
     for method in ("soft", "t-soft"):
       per_seed = [
@@ -181,24 +182,26 @@ def test_a_tiny_study_runs_and_reports(whole, tmp_path):
       ]  # fmt: skip
       mean, half = report.mean_ci(per_seed)
       cells.append(f"{mean:.1f} ± {half:.1f}")
-    assert f"| sac | pendulum | {label} | {cells[0]} | {cells[1]} |" in summary, label
-  assert (tmp_path / "offpolicy_sac_pendulum.png").exists()
-  assert "| return drop | sac | pendulum |" in summary
-  assert "| target Q shift | sac | pendulum |" in summary
+    assert f"| sac | pendulum | {label} | soft | t-soft | {cells[0]} | {cells[1]} |" in summary
+  assert (tmp_path / "offpolicy_sac_pendulum_r_100_r_at_0_01.png").exists()
+  assert "| return drop | sac | pendulum | r → 100 r at 0.01 | t-soft |" in summary
+  assert "| target Q shift | sac | pendulum | r → 100 r at 0.01 | t-soft |" in summary
   # tau_i after learning starts (steps 512 and 768): t-soft's, clean, from the CSV.
   after = [r for r in rows if r["method"] == "t-soft" and float(r["corruption"]) == 0.0
            and int(r["step"]) > 256]  # fmt: skip
   mean_rate = np.mean([float(r["rate_mean"]) for r in after])
-  assert f"| sac | pendulum | clean | {mean_rate:.5f} |" in summary
-  assert "| sac | pendulum | 768 | 256 | 8 |" in summary  # the run's budget, from config.json
+  assert f"| sac | pendulum | t-soft | clean | {mean_rate:.5f} |" in summary
+  # The run's budget and methods, from config.json.
+  assert "| sac_pendulum | sac | pendulum | soft, t-soft | 0.01 | 1 | 768 | 256 | 8 |" in summary
   # The heading's tau and nu come from the runs' config.json, not from the report's text.
-  assert summary.startswith("# Soft vs t-soft in rejax's SAC and TD3 (tau = 0.01, nu = 1),")
-  configs = {
-    ("sac", "a"): {"tau": 0.005, "nu_tsoft": 1.0},
-    ("td3", "b"): {"tau": 0.01, "nu_tsoft": 1.0},
-  }
-  assert report._settings(configs) == "tau = 0.005, 0.01, nu = 1"
-  assert report._settings({}) == "tau and nu not recorded"
+  assert summary.startswith("# Soft vs t-soft in rejax's SAC (tau = 0.01; nu = inf, 1),")
+  rows = [{"agent": "sac", "task": "a"}]
+  studies = [
+    report.Study(tmp_path, rows, {"tau": 0.005, "nu_tsoft": 1.0}),
+    report.Study(tmp_path, rows, {"tau": 1.0, "methods": ["soft", "t-soft nu=0.2"]}),
+  ]
+  assert report._settings(studies) == "tau = 0.005, 1; nu = inf, 1, 0.2"
+  assert report._settings([report.Study(tmp_path, rows, {})]) == "tau and nu not recorded"
   # Hand-written corrections to the folder's and the run's config.json are printed.
   (tmp_path / "PROVENANCE.md").write_text("# Notes\n\n- Ran on the Intel VM.\n")
   (out / "PROVENANCE.md").write_text("- No commit was recorded.\n")
@@ -300,18 +303,18 @@ def _synthetic_rows(shift_tsoft, seeds=8):
                  eval=k, step=step, **{"return": score}, rate_mean=0.005, rate_min=0.004,
                  rate_max=0.006, divergence=0.01, q_target=q)
           )  # fmt: skip
-  return {("sac", "pendulum"): rows}
+  return report.groups([report.Study(Path("synthetic"), rows, {"tau": 0.005})])
 
 
 def test_robustness_verdicts_follow_which_method_stays_closer_to_clean():
   closer = {r["measure"]: r for r in report.robustness(_synthetic_rows(shift_tsoft=10.0))}
-  assert closer["return drop"]["verdict"] == "holds"
-  assert closer["target Q shift"]["verdict"] == "holds"
-  assert closer["return drop"]["diff"] == pytest.approx(90.0, abs=2.0)
+  assert closer["return drop"]["verdict"] == "helps"
+  assert closer["target Q shift"]["verdict"] == "helps"
+  assert closer["return drop"]["diff"] == pytest.approx(-90.0, abs=2.0)
   farther = {r["measure"]: r for r in report.robustness(_synthetic_rows(shift_tsoft=300.0))}
-  assert farther["return drop"]["verdict"] == "does not hold"
+  assert farther["return drop"]["verdict"] == "hurts"
   same = {r["measure"]: r for r in report.robustness(_synthetic_rows(shift_tsoft=100.0))}
-  assert same["return drop"]["verdict"] == "inconclusive"
+  assert same["return drop"]["verdict"] == "ties"
 
 
 def test_a_study_of_other_nus_names_its_methods_and_shares_the_program(whole, tmp_path):
@@ -332,6 +335,9 @@ def test_a_study_of_other_nus_names_its_methods_and_shares_the_program(whole, tm
   assert ran["study"]["methods"] == ["soft", "t-soft nu=0.5"] and "nu_tsoft" not in ran["study"]
   assert "--nu inf,0.5" in ran["rerun"]
   assert offpolicy.parse_nus("inf,1") == (float("inf"), 1.0)
+  # A budget probe: --nu inf --prob 0 runs soft's clean agents once each.
+  probe = offpolicy.ReplayStudy("sac", "ant", 100, 50, seeds=3, prob=0.0, nus=(float("inf"),))
+  assert probe.grid == [(float("inf"), 0.0, s) for s in range(3)]
   for bad in ("1,x", "0.5,0.5", "-1"):
     with pytest.raises(ValueError, match="nu must be"):
       offpolicy.parse_nus(bad)
@@ -383,3 +389,63 @@ def test_dqn_periodic_hard_copy_study_runs_with_both_methods_the_same(tmp_path):
   ran = json.loads((out / "config.json").read_text())
   assert ran["study"]["target_every"] == 64 and ran["study"]["corruption"]["name"] == "sign"
   assert "--target-every 64" in ran["rerun"] and "--outlier sign" in ran["rerun"]
+
+
+def _write_study(folder: Path, rows: list[dict], study: dict) -> None:
+  folder.mkdir(parents=True)
+  with open(folder / "evals.csv", "w", newline="") as f:
+    writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+    writer.writeheader()
+    writer.writerows(rows)
+  (folder / "config.json").write_text(json.dumps({"study": study, "started": "2026-12-21"}))
+
+
+def test_report_compares_every_method_of_a_group_with_rejax_soft_update(tmp_path):
+  """Studies of one (agent, task, outliers, budget) form one group: the hard copy (tau = 1
+  every N), soft and t-soft at tau = 0.005 and t-soft at another nu are each compared with
+  soft at tau = 0.005; the jumps table reads `offpolicy jumps` folders by their command."""
+  corruption = {"prob": 0.01, "scale": 100.0, "name": "sign"}
+  base = dict(agent="dqn", task="cartpole_v1", steps=4096, eval_every=2048,
+              learning_starts=2048, corruption=corruption)  # fmt: skip
+
+  def rows(methods: dict[str, float]) -> list[dict]:
+    out = []
+    for method, level in methods.items():
+      for c in (0.0, 0.01):
+        for seed in range(6):
+          for k in range(3):
+            score = level * k + seed - (50.0 * k if c else 0.0)
+            out.append(dict(agent="dqn", task="cartpole_v1", method=method, corruption=c,
+                            seed=seed, eval=k, step=2048 * k, **{"return": score},
+                            rate_mean=0.005, rate_min=0.004, rate_max=0.006, divergence=0.01,
+                            q_target=float(k)))  # fmt: skip
+    return out
+
+  _write_study(tmp_path / "hard", rows({"soft": 100.0}),
+               {**base, "tau": 1.0, "target_every": 500, "methods": ["soft"]})  # fmt: skip
+  _write_study(tmp_path / "soft", rows({"soft": 60.0, "t-soft": 60.0, "t-soft nu=0.2": 20.0}),
+               {**base, "tau": 0.005, "methods": ["soft", "t-soft", "t-soft nu=0.2"]})  # fmt: skip
+  study = offpolicy.ReplayStudy("dqn", "cartpole_v1", 4096, 4096, seeds=2, outlier="sign")
+  jumps = tmp_path / "jumps"
+  jumps.mkdir()
+  (jumps / "jumps.csv").write_text(
+    "measure,condition,q50,q90,q99,q99.9,q100,share_jumps,updates,window\n"
+    "delta2,clean,1,1.2,2,4,11,0.0,2000,500\ndelta2,outliers,0.8,3,16,48,67,0.0227,2000,500\n"
+    "step2,clean,1,2,5,8,16,0.0005,2000,500\nstep2,outliers,1,3,12,58,146,0.0135,2000,500\n"
+  )
+  (jumps / "jumps.md").write_text(
+    "# jumps\n\nCommand: `" + " ".join(offpolicy._jumps_argv(study, jumps)) + "`\n"
+  )
+  summary = report.write_report(tmp_path).read_text()
+  compared = {(r["method"], r["corruption"]): r for r in report.comparisons(
+    report.groups(report.load_studies(tmp_path)))}  # fmt: skip
+  assert set(compared) == {(m, c) for m in ("hard copy every 500", "t-soft", "t-soft nu=0.2")
+                           for c in (0.0, 0.01)}  # fmt: skip
+  assert compared[("hard copy every 500", 0.0)]["verdict"] == "helps"  # +40 per evaluation
+  assert compared[("t-soft nu=0.2", 0.0)]["verdict"] == "hurts"
+  assert compared[("t-soft", 0.0)]["verdict"] == "ties"  # the same numbers: no test
+  assert compared[("hard copy every 500", 0.0)]["diff"] == pytest.approx(60.0)
+  assert "| dqn | cartpole_v1 | sign ±100 at 0.01 | soft | hard copy every 500 |" in summary
+  assert "| dqn | cartpole_v1 | sign ±100 at 0.01 | 4,096 | 2 | 0.00% → 2.27% | 2 → 16 |" in summary
+  assert "| hard | dqn | cartpole_v1 | soft | 1 | 500 | 4,096 |" in summary
+  assert (tmp_path / "offpolicy_dqn_cartpole_v1_sign_100_at_0_01.png").exists()

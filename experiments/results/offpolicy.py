@@ -1,55 +1,100 @@
-"""The off-policy study's report: soft vs t-soft in rejax's SAC and TD3, clean and corrupted.
+"""The off-policy studies' report: soft, t-soft and the hard copy in rejax's replay agents.
 
-Reads every `evals.csv` under a folder (`python -m experiments offpolicy run` writes one per
-agent and task) and writes `offpolicy.md` and one figure per (agent, task).
+Reads every study folder under a root (`python -m experiments offpolicy run` writes one per
+(agent, task, outlier model, target schedule): `evals.csv` and `config.json`) and every
+`offpolicy jumps` folder (`jumps.csv`, `jumps.md`), and writes `offpolicy.md` and one figure
+per comparison group.
+
+A *group* is the studies of one agent, task, outlier model and budget; its *methods* are
+every (nu, tau, target interval) its studies ran. Each method is compared with the group's
+baseline, rejax's soft update (nu = inf) at the group's most common tau, every step if a
+study ran it so.
 """
 
 from __future__ import annotations
 
 import json
-from collections import defaultdict
+import math
+from collections import Counter, defaultdict
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
 from experiments.results.files import read_corrections, read_csv
-from experiments.results.stats import holm, mean_ci, welch_p_value
+from experiments.results.stats import holm, mean_ci, welch_ci, welch_p_value
 
 REPORT_FILE = "offpolicy.md"
 # A run's final score: the mean clean return over its last FINAL_EVALS evaluations.
 FINAL_EVALS = 2
-METHODS = ("soft", "t-soft")
 # rejax's `fill_buffer` default: no update before this step (a run's config.json may say).
 LEARNING_STARTS = 2048
+ALPHA = 0.05  # the verdicts' level, on Holm-adjusted p-values
+JUMP_QUANTILE = "q99"  # the jumps table's quantile of Delta^2 over the clean run's median
 
 
-def load_runs(root: Path) -> dict[tuple[str, str], list[dict]]:
-  """(agent, task) -> the rows of its evals.csv, for every evals.csv under `root`."""
-  runs = {}
-  for path in sorted(Path(root).rglob("evals.csv")):
-    rows = read_csv(path)
-    if rows:
-      runs[(rows[0]["agent"], rows[0]["task"])] = rows
-  if not runs:
-    raise ValueError(f"no evals.csv under {root}")
-  return runs
+class Study(NamedTuple):
+  """One study folder: its evals.csv rows and its config.json (flat; {} when missing)."""
+
+  folder: Path
+  rows: list[dict]
+  config: dict
+
+  @property
+  def agent(self) -> str:
+    return self.rows[0]["agent"]
+
+  @property
+  def task(self) -> str:
+    return self.rows[0]["task"]
+
+  @property
+  def tau(self) -> float | None:
+    return self.config.get("tau")
+
+  @property
+  def target_every(self) -> int:
+    return int(self.config.get("target_every", 1))
+
+  @property
+  def learning_starts(self) -> int:
+    return int(self.config.get("learning_starts", LEARNING_STARTS))
+
+  @property
+  def outliers(self) -> str:
+    """The outlier model as the report names it, e.g. 'sign ±100 at 1%'."""
+    corruption = self.config.get("corruption")
+    if not corruption:
+      return "corrupted (model not recorded)"
+    return outlier_label(
+      corruption.get("name", "scale"), float(corruption["prob"]), float(corruption["scale"])
+    )
+
+  def method_label(self, method: str) -> str:
+    """evals.csv's method with this study's target schedule: 'soft', 't-soft nu=0.5 τ=0.01',
+    'hard copy every 500' (soft at tau = 1 every N steps: DQN's classic target)."""
+    tau, every = self.tau, self.target_every
+    if tau == 1.0 and method == "soft":
+      return f"hard copy every {every}" if every > 1 else "no target (tau = 1)"
+    label = method
+    if tau is not None and tau != 0.005:
+      label += f" τ={tau:g}"
+    if every > 1:
+      label += f" every {every}"
+    return label
 
 
-def load_configs(root: Path) -> dict[tuple[str, str], dict]:
-  """(agent, task) -> its run's config.json (budgets, throughput), where there is one.
-
-  A run of the study engine keeps the study under "study" and its last stretch's timing
-  under "timing"; the one-call runner before it (2026-12-16) wrote both flat. Either reads
-  as one flat dict."""
-  configs = {}
-  for path in sorted(Path(root).rglob("config.json")):
-    config = _flat(json.loads(path.read_text()))
-    if "agent" in config and "task" in config:
-      configs[(config["agent"], config["task"])] = config
-  return configs
+def outlier_label(name: str, prob: float, scale: float) -> str:
+  size = {"scale": f"x{scale:g}", "sign": f"±{scale:g}", "cauchy": f"{scale:g}·Cauchy"}.get(
+    name, f"x{scale:g}"
+  )
+  return f"{name} {size} at {prob:.3g}" if name != "scale" else f"r → {scale:g} r at {prob:.3g}"
 
 
 def _flat(config: dict) -> dict:
+  """A study engine run keeps the study under "study" and its last stretch's timing under
+  "timing"; the one-call runner before it (2026-12-16) wrote both flat. Either reads as one
+  flat dict."""
   if not isinstance(config.get("study"), dict):
     return config
   return {
@@ -57,6 +102,60 @@ def _flat(config: dict) -> dict:
     **config.get("timing", {}),
     "date": str(config.get("started", ""))[:10],
   }
+
+
+def load_studies(root: Path) -> list[Study]:
+  """Every study folder under `root` (an evals.csv, with its config.json where there is one)."""
+  studies = []
+  for path in sorted(Path(root).rglob("evals.csv")):
+    rows = read_csv(path)
+    if not rows:
+      continue
+    config_path = path.parent / "config.json"
+    config = _flat(json.loads(config_path.read_text())) if config_path.exists() else {}
+    studies.append(Study(path.parent, rows, config))
+  if not studies:
+    raise ValueError(f"no evals.csv under {root}")
+  return studies
+
+
+class Group(NamedTuple):
+  """The studies of one (agent, task, outlier model, budget), their rows relabelled by method."""
+
+  agent: str
+  task: str
+  outliers: str
+  steps: int
+  rows: list[dict]  # every study's rows, "method" = `Study.method_label`
+  studies: list[Study]
+  baseline: str
+
+  @property
+  def name(self) -> str:
+    return f"{self.agent}_{self.task}_{_slug(self.outliers)}"
+
+
+def _slug(text: str) -> str:
+  keep = [c if c.isalnum() else "_" for c in text]
+  return "_".join(filter(None, "".join(keep).split("_")))
+
+
+def groups(studies: list[Study]) -> list[Group]:
+  """The studies by (agent, task, outlier model, steps), in that order."""
+  by_key = defaultdict(list)
+  for study in studies:
+    steps = int(study.config.get("steps", max(int(r["step"]) for r in study.rows)))
+    by_key[(study.agent, study.task, study.outliers, steps)].append(study)
+  out = []
+  for (agent, task, outliers, steps), members in sorted(by_key.items()):
+    rows = [{**r, "method": s.method_label(r["method"])} for s in members for r in s.rows]
+    labels = list(dict.fromkeys(r["method"] for r in rows))
+    taus = Counter(s.tau for s in members if s.tau is not None and s.tau < 1)
+    common = taus.most_common(1)[0][0] if taus else None
+    soft = [s.method_label("soft") for s in members if s.tau == common and s.target_every == 1]
+    baseline = next((label for label in soft if label in labels), labels[0])
+    out.append(Group(agent, task, outliers, steps, rows, members, baseline))
+  return out
 
 
 def learning_steps(rows: list[dict], learning_starts: int = LEARNING_STARTS) -> list[int]:
@@ -82,227 +181,298 @@ def final_scores(rows: list[dict]) -> dict[tuple[str, float], np.ndarray]:
   return {k: v[:, -FINAL_EVALS:].mean(axis=1) for k, v in curves(rows, "return").items()}
 
 
-def _verdict(diff: float, p: float) -> str:
-  if not p < 0.05:
-    return "inconclusive"
-  return "holds" if diff > 0 else "does not hold"
+def verdict(diff: float, p_holm: float, higher_is_better: bool = True) -> str:
+  """helps / hurts on a Holm-adjusted p below `ALPHA` (by the sign of `diff`), else ties."""
+  if not p_holm < ALPHA:
+    return "ties"
+  return "helps" if (diff > 0) == higher_is_better else "hurts"
 
 
-def comparisons(runs) -> list[dict]:
-  """Per (agent, task, corruption): t-soft's final score against soft's (Welch, then Holm
-  over all rows)."""
+def _compare(a: np.ndarray, b: np.ndarray) -> dict:
+  diff, half = welch_ci(a, b)
+  return dict(a=mean_ci(a), b=mean_ci(b), diff=diff, diff_half=half, p=welch_p_value(a, b))
+
+
+def _holm_verdicts(rows: list[dict], higher_is_better: bool = True) -> None:
+  for row, adjusted in zip(rows, holm([r["p"] for r in rows]), strict=True):
+    row["p_holm"] = adjusted
+    row["verdict"] = verdict(row["diff"], adjusted, higher_is_better)
+
+
+def comparisons(all_groups: list[Group]) -> list[dict]:
+  """Per group, rewards (clean, outliers) and method other than the baseline: the final
+  return against the baseline's (Welch), Holm over every row."""
   rows = []
-  for (agent, task), data in sorted(runs.items()):
-    scores = final_scores(data)
-    q = {k: v[:, -1] for k, v in curves(data, "q_target").items()}
+  for group in all_groups:
+    scores = final_scores(group.rows)
     for corruption in sorted({c for _, c in scores}):
-      soft, tsoft = scores[("soft", corruption)], scores[("t-soft", corruption)]
-      rows.append(
-        dict(
-          agent=agent,
-          task=task,
-          corruption=corruption,
-          soft=mean_ci(soft),
-          tsoft=mean_ci(tsoft),
-          p=welch_p_value(tsoft, soft),
-          diff=float(tsoft.mean() - soft.mean()),
-          q_soft=float(np.mean(q[("soft", corruption)])),
-          q_tsoft=float(np.mean(q[("t-soft", corruption)])),
-          seeds=len(soft),
-        )
-      )
+      base = scores.get((group.baseline, corruption))
+      for method in dict.fromkeys(m for m, c in scores if c == corruption):
+        if method == group.baseline or base is None:
+          continue
+        rows.append(dict(group=group, corruption=corruption, method=method,
+                         seeds=len(scores[(method, corruption)]),
+                         **_compare(scores[(method, corruption)], base)))  # fmt: skip
   _holm_verdicts(rows)
   return rows
 
 
-def _holm_verdicts(rows: list[dict]) -> None:
-  """Holm over the rows' p; the verdict of "t-soft better" by the sign of `diff`."""
-  for row, adjusted in zip(rows, holm([r["p"] for r in rows]), strict=True):
-    row["p_holm"] = adjusted
-    row["verdict"] = _verdict(row["diff"], adjusted)
-
-
-def robustness(runs) -> list[dict]:
-  """Per (agent, task) with corrupted runs: does t-soft stay closer to its clean runs?
-
-  Per seed, the return's drop (clean final score - corrupted) and the target critic's shift
-  |Q corrupted - Q clean| at the end, for each method; Welch's test of t-soft against
-  soft and Holm over the rows, per measure. `diff` > 0 means t-soft closer to clean.
-  """
+def robustness(all_groups: list[Group]) -> list[dict]:
+  """Does a method stay closer to its clean runs than the baseline? Per seed (a seed's clean
+  and outlier runs start from the same key), the return's drop (clean final score - with
+  outliers) and the target critic's shift |Q outliers - Q clean| at the end; Welch against
+  the baseline's and Holm over the rows, per measure. `diff` > 0: the method drops (shifts)
+  more; its verdict "helps" when it is significantly closer to clean."""
   drops, shifts = [], []
-  for (agent, task), data in sorted(runs.items()):
-    scores = final_scores(data)
-    q = {k: v[:, -1] for k, v in curves(data, "q_target").items()}
+  for group in all_groups:
+    scores = final_scores(group.rows)
+    q = {k: v[:, -1] for k, v in curves(group.rows, "q_target").items()}
     corrupted = sorted({c for _, c in scores if c > 0})
-    if not corrupted:
+    if not corrupted or (group.baseline, 0.0) not in scores:
       continue
     c = corrupted[-1]
-    # Paired by seed (a seed's clean and corrupted runs start from the same key), so the
-    # clean runs' spread is in the drop's.
-    drop = {m: scores[(m, 0.0)] - scores[(m, c)] for m in METHODS}
-    shift = {m: np.abs(q[(m, c)] - q[(m, 0.0)]) for m in METHODS}
-    for out, values in ((drops, drop), (shifts, shift)):
-      out.append(
-        dict(
-          agent=agent,
-          task=task,
-          corruption=c,
-          soft=mean_ci(values["soft"]),
-          tsoft=mean_ci(values["t-soft"]),
-          p=welch_p_value(values["t-soft"], values["soft"]),
-          diff=float(values["soft"].mean() - values["t-soft"].mean()),
-          q_clean={m: float(q[(m, 0.0)].mean()) for m in METHODS},
-          q_corrupted={m: float(q[(m, c)].mean()) for m in METHODS},
-        )
-      )
+    methods = [m for m in dict.fromkeys(m for m, _ in scores) if (m, 0.0) in scores]
+    drop = {m: scores[(m, 0.0)] - scores[(m, c)] for m in methods if (m, c) in scores}
+    shift = {m: np.abs(q[(m, c)] - q[(m, 0.0)]) for m in drop}
+    for method in drop:
+      if method == group.baseline:
+        continue
+      for out, values in ((drops, drop), (shifts, shift)):
+        out.append(dict(group=group, corruption=c, method=method,
+                        q_clean=float(q[(method, 0.0)].mean()),
+                        q_corrupted=float(q[(method, c)].mean()),
+                        **_compare(values[method], values[group.baseline])))  # fmt: skip
   for rows in (drops, shifts):
-    _holm_verdicts(rows)
+    _holm_verdicts(rows, higher_is_better=False)
   return [dict(measure="return drop", **r) for r in drops] + [
     dict(measure="target Q shift", **r) for r in shifts
   ]
 
 
-def _settings(configs: dict) -> str:
-  """'tau = 0.005, nu = 1' from the runs' config.json files (each value once, in order);
+def load_jumps(root: Path) -> list[dict]:
+  """Every `offpolicy jumps` folder under `root`: its study (from the command in jumps.md)
+  and its jumps.csv rows, keyed by (measure, condition)."""
+  out = []
+  for path in sorted(Path(root).rglob("jumps.csv")):
+    command = next(
+      (line for line in (path.parent / "jumps.md").read_text().splitlines()
+       if line.startswith("Command: `")), None,
+    )  # fmt: skip
+    if command is None:
+      continue
+    argv = command.removeprefix("Command: `").rstrip("`").split()
+    flags = {argv[i]: argv[i + 1] for i in range(len(argv) - 1) if argv[i].startswith("--")}
+    rows = {(r["measure"], r["condition"]): r for r in read_csv(path)}
+    out.append(dict(
+      folder=path.parent, agent=flags["--agent"], task=flags["--task"],
+      outliers=outlier_label(flags["--outlier"], float(flags["--prob"]), float(flags["--scale"])),
+      steps=int(flags["--steps"]), seeds=int(flags["--seeds"]), rows=rows,
+    ))  # fmt: skip
+  return out
+
+
+def _nu_of(method: str) -> str:
+  """evals.csv's method -> its nu as text: soft is inf, t-soft the paper's 1."""
+  return {"soft": "inf", "t-soft": "1"}.get(method, method.removeprefix("t-soft nu="))
+
+
+def _settings(studies: list[Study]) -> str:
+  """'tau = 0.005, 1; nu = inf, 1' from the studies' config.json files (each value once);
   'tau and nu not recorded' without them."""
-  taus = dict.fromkeys(f"{c['tau']:g}" for c in configs.values() if "tau" in c)
-  nus = dict.fromkeys(f"{c['nu_tsoft']:g}" for c in configs.values() if "nu_tsoft" in c)
+  taus = dict.fromkeys(f"{s.tau:g}" for s in studies if s.tau is not None)
+  nus = {}
+  for s in studies:
+    if "nu_tsoft" in s.config:  # the first study's methods: soft and t-soft at nu_tsoft
+      nus.update(dict.fromkeys(["inf", f"{s.config['nu_tsoft']:g}"]))
+    nus.update(dict.fromkeys(_nu_of(m) for m in s.config.get("methods", [])))
   if not taus or not nus:
     return "tau and nu not recorded"
-  return f"tau = {', '.join(taus)}, nu = {', '.join(nus)}"
+  return f"tau = {', '.join(taus)}; nu = {', '.join(nus)}"
+
+
+def _rewards(group: Group, corruption: float) -> str:
+  return "clean" if corruption == 0 else group.outliers
+
+
+def _ci(pair: tuple[float, float], digits: int = 1) -> str:
+  mean, half = pair
+  return f"{mean:.{digits}f}" if math.isnan(half) else f"{mean:.{digits}f} ± {half:.{digits}f}"
+
+
+def _p(value: float) -> str:
+  return "—" if math.isnan(value) else f"{value:.2g}"
 
 
 def write_report(root: Path) -> Path:
   root = Path(root)
-  runs = load_runs(root)
-  rows = comparisons(runs)
+  studies = load_studies(root)
+  all_groups = groups(studies)
+  agents = ", ".join(dict.fromkeys(s.agent.upper() for s in studies))
   lines = [
-    f"# Soft vs t-soft in rejax's SAC and TD3 ({_settings(load_configs(root))}), clean and"
-    " corrupted rewards",
+    f"# Soft vs t-soft in rejax's {agents} ({_settings(studies)}), clean and with outliers",
     "",
-    f"Final score: the mean clean return over the last {FINAL_EVALS} evaluations of a run; mean",
-    "± 95% CI over seeds. p: Welch's test of t-soft against soft; Holm: adjusted over the",
-    'table\'s rows. Verdict of "t-soft scores higher than soft" on the Holm-adjusted p',
-    "(< 0.05: holds or does not hold by the sign; otherwise inconclusive). Q: the target",
-    "critic's mean Q on a replay sample at the end (corrupted rewards inflate it).",
+    f"Final score: the mean clean return over the last {FINAL_EVALS} evaluations of a run;"
+    " mean ± 95% CI over seeds. Each method is compared with its group's baseline (rejax's"
+    " soft update, nu = inf): the difference ± its 95% CI (Welch), Welch's p and Holm's"
+    f" adjustment over the table's rows. Verdict on the Holm-adjusted p: below {ALPHA:g},"
+    " **helps** or **hurts** by the sign; otherwise **ties** (no difference this many seeds"
+    " detect; the CI says how large one could be). Q: the target critic's mean Q on a replay"
+    " sample at the end.",
     "",
-    "| agent | task | rewards | soft | t-soft | t-soft - soft | p | Holm | verdict | Q soft"
-    " | Q t-soft |",
-    "|---|---|---|---:|---:|---:|---:|---:|---|---:|---:|",
   ]
   # Corrections written by hand (PROVENANCE.md) to the folder's and each run's config.json.
   notes = [f"- Correction (PROVENANCE.md): {c}" for c in read_corrections(root)]
-  for run_dir in sorted({p.parent for p in root.rglob("evals.csv")}):
+  for study in studies:
     notes += [
-      f"- Correction ({run_dir.name}/PROVENANCE.md): {c}" for c in read_corrections(run_dir)
+      f"- Correction ({study.folder.relative_to(root)}/PROVENANCE.md): {c}"
+      for c in read_corrections(study.folder)
     ]
   if notes:
-    lines[1:1] = ["", *notes]
-  for r in rows:
-    rewards = "clean" if r["corruption"] == 0 else f"corrupted ({r['corruption']:g})"
+    lines += [*notes, ""]
+  lines += [
+    "## Final return against the baseline",
+    "",
+    "| agent | task | rewards | baseline | method | baseline's | method's | method - baseline"
+    " | p | Holm | verdict |",
+    "|---|---|---|---|---|---:|---:|---:|---:|---:|---|",
+  ]
+  for r in comparisons(all_groups):
+    g = r["group"]
     lines.append(
-      f"| {r['agent']} | {r['task']} | {rewards} | {r['soft'][0]:.1f} ± {r['soft'][1]:.1f} "
-      f"| {r['tsoft'][0]:.1f} ± {r['tsoft'][1]:.1f} | {r['diff']:+.1f} | {r['p']:.2g} "
-      f"| {r['p_holm']:.2g} | {r['verdict']} | {r['q_soft']:.3g} | {r['q_tsoft']:.3g} |"
+      f"| {g.agent} | {g.task} | {_rewards(g, r['corruption'])} | {g.baseline} | {r['method']} "
+      f"| {_ci(r['b'])} | {_ci(r['a'])} | {_ci((r['diff'], r['diff_half']))} | {_p(r['p'])} "
+      f"| {_p(r['p_holm'])} | {r['verdict']} |"
     )
   lines += [
     "",
-    "## Does t-soft stay closer to the clean run? (corrupted against clean)",
+    "## Closer to the clean run? (with outliers against clean)",
     "",
-    "Per seed (its clean and corrupted runs start from the same key): the return's drop (clean",
-    "final score - corrupted) and the target critic's shift |Q corrupted - Q clean| at the end.",
-    'Verdict of "t-soft closer to clean than soft" on the Holm-adjusted p (over the rows of',
-    "each measure).",
+    "Per seed (its clean and outlier runs start from the same key): the return's drop (clean"
+    " final score - with outliers) and the target critic's shift |Q outliers - Q clean| at the"
+    ' end, the method against the baseline. Verdict "helps" when the method drops (shifts)'
+    " significantly less.",
     "",
-    "| measure | agent | task | soft | t-soft | soft - t-soft | p | Holm | verdict"
-    " | Q clean → corrupted, soft | t-soft |",
-    "|---|---|---|---:|---:|---:|---:|---:|---|---:|---:|",
+    "| measure | agent | task | outliers | method | baseline's | method's | method - baseline"
+    " | p | Holm | verdict | method's Q clean → outliers |",
+    "|---|---|---|---|---|---:|---:|---:|---:|---:|---|---|",
   ]
-  for r in robustness(runs):
-    qc, qx = r["q_clean"], r["q_corrupted"]
+  for r in robustness(all_groups):
+    g = r["group"]
     lines.append(
-      f"| {r['measure']} | {r['agent']} | {r['task']} | {r['soft'][0]:.1f} ± {r['soft'][1]:.1f} "
-      f"| {r['tsoft'][0]:.1f} ± {r['tsoft'][1]:.1f} | {r['diff']:+.1f} | {r['p']:.2g} "
-      f"| {r['p_holm']:.2g} | {r['verdict']} | {qc['soft']:.3g} → {qx['soft']:.3g} "
-      f"| {qc['t-soft']:.3g} → {qx['t-soft']:.3g} |"
+      f"| {r['measure']} | {g.agent} | {g.task} | {g.outliers} | {r['method']} | {_ci(r['b'])} "
+      f"| {_ci(r['a'])} | {_ci((r['diff'], r['diff_half']))} | {_p(r['p'])} "
+      f"| {_p(r['p_holm'])} | {r['verdict']} | {r['q_clean']:.3g} → {r['q_corrupted']:.3g} |"
     )
-  configs = load_configs(root)
   lines += [
     "",
     "## t-soft's tau_i of the critic target (over the evaluations after learning starts)",
     "",
-    "Before the first update (rejax's `fill_buffer` steps) the critic equals its target and",
-    "tau_i sits at its ceiling; those evaluations are left out.",
+    "Before the first update (rejax's `fill_buffer` steps) the critic equals its target and"
+    " tau_i sits at its ceiling; those evaluations are left out.",
     "",
-    "| agent | task | rewards | mean tau_i | lowest min | highest max |",
-    "|---|---|---|---:|---:|---:|",
+    "| agent | task | method | rewards | mean tau_i | lowest min | highest max |",
+    "|---|---|---|---|---:|---:|---:|",
   ]
-  for key, data in sorted(runs.items()):
-    starts = configs.get(key, {}).get("learning_starts", LEARNING_STARTS)
-    after = learning_steps(data, starts)
-    means, mins, maxs = (curves(data, f) for f in ("rate_mean", "rate_min", "rate_max"))
-    for method_key in sorted(k for k in means if k[0] == "t-soft"):
-      rewards = "clean" if method_key[1] == 0 else f"corrupted ({method_key[1]:g})"
-      if not after:
-        lines.append(f"| {key[0]} | {key[1]} | {rewards} | — | — | — |")
-        continue
-      lines.append(
-        f"| {key[0]} | {key[1]} | {rewards} | {means[method_key][:, after].mean():.5f} "
-        f"| {mins[method_key][:, after].min():.5f} | {maxs[method_key][:, after].max():.5f} |"
-      )
-  if configs:
+  for g in all_groups:
+    starts = max(s.learning_starts for s in g.studies)
+    after = learning_steps(g.rows, starts)
+    means, mins, maxs = (curves(g.rows, f) for f in ("rate_mean", "rate_min", "rate_max"))
+    for key in (k for k in means if k[0].startswith("t-soft")):
+      cells = "— | — | —"
+      if after:
+        cells = (
+          f"{means[key][:, after].mean():.5f} | {mins[key][:, after].min():.5f} "
+          f"| {maxs[key][:, after].max():.5f}"
+        )
+      lines.append(f"| {g.agent} | {g.task} | {key[0]} | {_rewards(g, key[1])} | {cells} |")
+  jumps = load_jumps(root)
+  if jumps:
     lines += [
       "",
-      "## Runs",
+      "## Do the outliers make the online critic jump? (soft agents, `offpolicy jumps`)",
       "",
-      "| agent | task | steps per agent | evaluations every | agents | compile (s) | wall (s)"
-      " | agent-steps/s | date |",
-      "|---|---|---:|---:|---:|---:|---:|---:|---|",
+      "Each update's Delta^2 = mean((theta - phi)^2) of a critic leaf (what t-soft's weights"
+      " read, eq. 9) over the clean run's median for the same seed, leaf and window of"
+      " updates; the share of updates at 10x or more, and the 99th percentile, clean →"
+      " with outliers. step^2: the same of the update itself.",
+      "",
+      "| agent | task | outliers | steps | seeds | Delta^2 ≥ 10x | Delta^2 q99 | step^2 ≥ 10x"
+      " | folder |",
+      "|---|---|---|---:|---:|---:|---:|---:|---|",
     ]
-    for (agent, task), c in sorted(configs.items()):
-      rate = c.get("agent_steps_per_s")
+    for j in jumps:
+      rows = j["rows"]
+
+      def pair(measure: str, field: str, percent: bool, rows=rows) -> str:
+        a, b = (float(rows[(measure, c)][field]) for c in ("clean", "outliers"))
+        return f"{a:.2%} → {b:.2%}" if percent else f"{a:.3g} → {b:.3g}"
+
       lines.append(
-        f"| {agent} | {task} | {c['steps']:,} | {c['eval_every']:,} | {c['agents']} "
-        f"| {c.get('compile_s', '—')} | {c.get('wall_s', '—')} "
-        f"| {'—' if rate is None else f'{rate:,}'} | {c['date']} |"
+        f"| {j['agent']} | {j['task']} | {j['outliers']} | {j['steps']:,} | {j['seeds']} "
+        f"| {pair('delta2', 'share_jumps', True)} | {pair('delta2', JUMP_QUANTILE, False)} "
+        f"| {pair('step2', 'share_jumps', True)} | {j['folder'].relative_to(root)} |"
       )
-  for key, data in sorted(runs.items()):
-    figure = root / f"offpolicy_{key[0]}_{key[1]}.png"
-    _figure(data, figure, key)
-    lines += ["", f"![{key[0]} on {key[1]}]({figure.name})"]
+  lines += [
+    "",
+    "## Runs",
+    "",
+    "| folder | agent | task | methods | tau | target every | steps per agent"
+    " | evaluations every | agents | compile (s) | wall (s) | agent-steps/s | date |",
+    "|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+  ]
+  for s in studies:
+    c = s.config
+    rate = c.get("agent_steps_per_s")
+    methods = ", ".join(dict.fromkeys(r["method"] for r in s.rows))
+    lines.append(
+      f"| {s.folder.relative_to(root)} | {s.agent} | {s.task} | {methods} "
+      f"| {'—' if s.tau is None else f'{s.tau:g}'} | {s.target_every} "
+      f"| {c.get('steps', 0):,} | {c.get('eval_every', 0):,} | {c.get('agents', '—')} "
+      f"| {c.get('compile_s', '—')} | {c.get('wall_s', '—')} "
+      f"| {'—' if rate is None else f'{rate:,}'} | {c.get('date', '—')} |"
+    )
+  for g in all_groups:
+    figure = root / f"offpolicy_{g.name}.png"
+    _figure(g, figure)
+    lines += ["", f"![{g.agent} on {g.task}, {g.outliers}]({figure.name})"]
   path = root / REPORT_FILE
   path.write_text("\n".join(lines) + "\n")
   return path
 
 
-def _figure(rows: list[dict], path: Path, key: tuple[str, str]) -> None:
+def _figure(group: Group, path: Path) -> None:
   import matplotlib
 
   matplotlib.use("Agg")
   import matplotlib.pyplot as plt
 
-  steps = sorted({int(r["step"]) for r in rows})
+  steps = sorted({int(r["step"]) for r in group.rows})
   fields = [
     ("return", "clean return"),
     ("rate_mean", "mean τ_i (critic)"),
     ("divergence", "mean |θ - φ| (critic)"),
     ("q_target", "target Q"),
   ]
+  methods = list(dict.fromkeys(r["method"] for r in group.rows))
+  colors = dict(zip(methods, plt.rcParams["axes.prop_cycle"].by_key()["color"], strict=False))
   fig, axes = plt.subplots(1, len(fields), figsize=(4.0 * len(fields), 3.2))
   for ax, (field, label) in zip(axes, fields, strict=True):
-    for (method, corruption), values in sorted(curves(rows, field).items()):
+    for (method, corruption), values in curves(group.rows, field).items():
       mean = values.mean(axis=0)
       half = np.asarray([mean_ci(values[:, k])[1] for k in range(values.shape[1])])
       style = "-" if corruption == 0 else "--"
-      color = "tab:blue" if method == "soft" else "tab:red"
-      name = f"{method}, {'clean' if corruption == 0 else f'corrupted {corruption:g}'}"
-      ax.plot(steps, mean, style, color=color, label=name)
+      name = f"{method}, {'clean' if corruption == 0 else 'outliers'}"
+      color = colors.get(method, "black")
+      ax.plot(steps[: len(mean)], mean, style, color=color, label=name)
       if values.shape[0] > 1:
-        ax.fill_between(steps, mean - half, mean + half, color=color, alpha=0.12)
+        ax.fill_between(steps[: len(mean)], mean - half, mean + half, color=color, alpha=0.12)
     ax.set_title(label, fontsize=9)
     ax.set_xlabel("environment steps")
   axes[0].legend(fontsize=7)
-  fig.suptitle(f"{key[0].upper()} on {key[1]}: mean and 95% CI over seeds", fontsize=10)
+  fig.suptitle(
+    f"{group.agent.upper()} on {group.task}, outliers {group.outliers}: mean and 95% CI over seeds",
+    fontsize=10,
+  )
   fig.tight_layout()
   fig.savefig(path, dpi=110)
   plt.close(fig)

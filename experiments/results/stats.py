@@ -48,6 +48,22 @@ def welch_p_value(a, b) -> float:
   return float(stats.ttest_ind(a, b, equal_var=False).pvalue)
 
 
+def welch_ci(a, b) -> tuple[float, float]:
+  """mean(a) - mean(b) and the half-width of its 95% CI (Welch-Satterthwaite degrees of
+  freedom: the interval that goes with `welch_p_value`); NaN half-width when undefined."""
+  from scipy import stats
+
+  a, b = np.asarray(a, float), np.asarray(b, float)
+  diff = float(a.mean() - b.mean())
+  if len(a) < 2 or len(b) < 2:
+    return diff, float("nan")
+  va, vb = a.var(ddof=1) / len(a), b.var(ddof=1) / len(b)
+  if va + vb == 0:
+    return diff, float("nan")
+  dof = (va + vb) ** 2 / (va**2 / (len(a) - 1) + vb**2 / (len(b) - 1))
+  return diff, float(stats.t.ppf(0.975, dof) * math.sqrt(va + vb))
+
+
 def holm(p_values: list[float]) -> list[float]:
   """Holm's step-down adjustment of p-values for multiple comparisons (NaN stays NaN and is
   not counted among the tests)."""
