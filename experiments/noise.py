@@ -1,12 +1,15 @@
 """Known third-party noise, silenced in this one place (and only this noise).
 
-A study's first lines were three messages a user can do nothing about:
+A study's first lines were messages a user can do nothing about:
 
 - `Failed to import warp` and `Failed to import mujoco_warp`, printed by MuJoCo-MJX when it
   looks for its optional GPU backend (Warp), which nothing here uses;
 - Brax's `UserWarning` that Brax is not actively maintained (once per environment built);
 - MuJoCo's warning that Brax's `half_cheetah.xml` uses the deprecated `settotalmass`
-  attribute (the model is Brax's, not ours to change).
+  attribute (the model is Brax's, not ours to change);
+- JAX's `UserWarning` that int64 is truncated to int32, once per DQN run: rejax's replay
+  buffer casts its action rows to gymnax's discrete action dtype, int64, and JAX without
+  x64 stores int32 (the actions are 0 to n - 1).
 
 `silence()` hides exactly these — each matched by its text — and lets every other print,
 warning and MuJoCo warning through (MuJoCo's go to stderr as `WARNING: ...`, as MuJoCo
@@ -25,6 +28,7 @@ import warnings
 KNOWN_PRINTS = (re.compile(r"Failed to import (mujoco_)?warp: No module named 'warp'"),)
 KNOWN_WARNINGS = (
   (UserWarning, r"Brax System, piplines and environments are not actively being maintained"),
+  (UserWarning, r"Explicitly requested dtype int64 requested in astype is not available"),
 )
 KNOWN_MUJOCO_WARNINGS = (re.compile(r"compiler attribute 'settotalmass' is deprecated"),)
 

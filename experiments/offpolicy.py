@@ -797,7 +797,11 @@ def main(argv: list[str] | None = None) -> int:
   if args.command == "report":
     from experiments.results.offpolicy import write_report
 
-    print(write_report(args.dir))
+    try:
+      print(write_report(args.dir))
+    except ValueError as error:  # no study under the folder
+      print(f"error: {error}", file=sys.stderr)
+      return 2
     return 0
   if args.command == "jumps":
     from experiments import noise

@@ -39,5 +39,7 @@ def test_only_the_known_noise_is_hidden(capsys):
     noise.ignore_known_warnings()
     brax = "Brax System, piplines and environments are not actively being maintained. Please"
     warnings.warn(brax, UserWarning, stacklevel=1)
+    int64 = "Explicitly requested dtype int64 requested in astype is not available, and will be"
+    warnings.warn(int64 + " truncated to dtype int32.", UserWarning, stacklevel=1)
     warnings.warn("another warning", UserWarning, stacklevel=1)
   assert [str(w.message) for w in caught] == ["another warning"]

@@ -449,3 +449,4 @@ def test_report_compares_every_method_of_a_group_with_rejax_soft_update(tmp_path
   assert "| dqn | cartpole_v1 | sign ±100 at 0.01 | 4,096 | 2 | 0.00% → 2.27% | 2 → 16 |" in summary
   assert "| hard | dqn | cartpole_v1 | soft | 1 | 500 | 4,096 |" in summary
   assert (tmp_path / "offpolicy_dqn_cartpole_v1_sign_100_at_0_01.png").exists()
+  assert offpolicy.main(["report", str(tmp_path / "empty")]) == 2  # one line, no traceback

@@ -70,14 +70,15 @@ class Study(NamedTuple):
       corruption.get("name", "scale"), float(corruption["prob"]), float(corruption["scale"])
     )
 
-  def method_label(self, method: str) -> str:
-    """evals.csv's method with this study's target schedule: 'soft', 't-soft nu=0.5 τ=0.01',
-    'hard copy every 500' (soft at tau = 1 every N steps: DQN's classic target)."""
+  def method_label(self, method: str, common_tau: float | None = None) -> str:
+    """evals.csv's method with this study's target schedule: 'soft', 't-soft nu=0.5 τ=0.01'
+    (tau named when it is not `common_tau`, its group's), 'hard copy every 500' (soft at
+    tau = 1 every N steps: DQN's classic target)."""
     tau, every = self.tau, self.target_every
     if tau == 1.0 and method == "soft":
       return f"hard copy every {every}" if every > 1 else "no target (tau = 1)"
     label = method
-    if tau is not None and tau != 0.005:
+    if tau is not None and tau != common_tau:
       label += f" τ={tau:g}"
     if every > 1:
       label += f" every {every}"
@@ -148,11 +149,13 @@ def groups(studies: list[Study]) -> list[Group]:
     by_key[(study.agent, study.task, study.outliers, steps)].append(study)
   out = []
   for (agent, task, outliers, steps), members in sorted(by_key.items()):
-    rows = [{**r, "method": s.method_label(r["method"])} for s in members for r in s.rows]
-    labels = list(dict.fromkeys(r["method"] for r in rows))
     taus = Counter(s.tau for s in members if s.tau is not None and s.tau < 1)
     common = taus.most_common(1)[0][0] if taus else None
-    soft = [s.method_label("soft") for s in members if s.tau == common and s.target_every == 1]
+    rows = [{**r, "method": s.method_label(r["method"], common)} for s in members for r in s.rows]
+    labels = list(dict.fromkeys(r["method"] for r in rows))
+    soft = [
+      s.method_label("soft", common) for s in members if s.tau == common and s.target_every == 1
+    ]
     baseline = next((label for label in soft if label in labels), labels[0])
     out.append(Group(agent, task, outliers, steps, rows, members, baseline))
   return out
