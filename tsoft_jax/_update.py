@@ -88,15 +88,17 @@ def tsoft_incremental_update(
 ) -> tuple[chex.ArrayTree, TSoftState | PackedTSoftState]:
   """One t-soft update of a target network (Alg. 1, l. 9-16).
 
-  For every leaf i (a weight or a bias of a layer)::
+  For every leaf i (a weight or a bias of a layer):
 
-    Delta^2_i = mean((theta_i - phi_i)^2)                       (eq. 9)
-    w_i       = (nu + 1) / (nu + Delta^2_i / (sigma^2_i + eps)) (eq. 8)
-    tau_i     = w_i / (W_i + w_i)                               (eq. 11)
-    phi_i    <- (1 - tau_i) phi_i + tau_i theta_i               (eq. 11)
-    sigma^2_i <- (1 - r_i) sigma^2_i + r_i Delta^2_i,
-                 r_i = tau w_i nu/(nu+1)                        (eq. 12)
-    W_i      <- (1 - tau) (W_i + w_i)                           (eq. 10)
+  ```text
+  Delta^2_i = mean((theta_i - phi_i)^2)                       (eq. 9)
+  w_i       = (nu + 1) / (nu + Delta^2_i / (sigma^2_i + eps)) (eq. 8)
+  tau_i     = w_i / (W_i + w_i)                               (eq. 11)
+  phi_i    <- (1 - tau_i) phi_i + tau_i theta_i               (eq. 11)
+  sigma^2_i <- (1 - r_i) sigma^2_i + r_i Delta^2_i,
+               r_i = tau w_i nu/(nu+1)                        (eq. 12)
+  W_i      <- (1 - tau) (W_i + w_i)                           (eq. 10)
+  ```
 
   The paper's rule has no epsilon in the ratio (`eps=0`, the default): w_i =
   (nu + 1) / (nu + Delta^2_i / sigma^2_i). The MDRL code's epsilon in the ratio
@@ -203,9 +205,8 @@ def tsoft_incremental_update_with_diagnostics(
     >>> float(measured.delta2["w"]), float(measured.rate["w"])
     (1.0, 0.5)
 
-  Args:
-    online, target, state, tau, nu, eps, warm_start: as for
-      `tsoft_incremental_update`.
+  Its arguments (`online`, `target`, `state`, `tau`, `nu`, `eps`, `warm_start`) are
+  those of `tsoft_incremental_update`.
 
   Returns:
     `(new_target, new_state, diagnostics)`: the first two are those of
@@ -350,9 +351,8 @@ def tsoft_periodic_update_with_diagnostics(
 ) -> tuple[chex.ArrayTree, TSoftState | PackedTSoftState, LeafDiagnostics]:
   """`tsoft_periodic_update`, which also returns what it measured.
 
-  Args:
-    online, target, state, step, period, tau, nu, eps, warm_start: as for
-      `tsoft_periodic_update`.
+  Its arguments (`online`, `target`, `state`, `step`, `period`, `tau`, `nu`, `eps`,
+  `warm_start`) are those of `tsoft_periodic_update`.
 
   Returns:
     `(new_target, new_state, diagnostics)`: the `LeafDiagnostics` of `online`

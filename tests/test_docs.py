@@ -1,0 +1,61 @@
+"""The documentation site (mkdocs.yml, docs/): it builds with warnings as errors, its API page
+names every public name, and the code of its usage page runs."""
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+import tsoft_jax
+
+ROOT = Path(__file__).resolve().parent.parent
+USAGE = ROOT / "docs" / "usage.md"
+
+
+def _blocks(path: Path) -> list[str]:
+  return re.findall(r"^```python\n(.*?)^```$", path.read_text(), re.M | re.S)
+
+
+def test_the_usage_page_runs_top_to_bottom():
+  """Every python block of docs/usage.md, in order, in one namespace (as a reader pastes
+  them); the rejax blocks it includes from the README run in tests/test_rejax.py."""
+  blocks = _blocks(USAGE)
+  assert len(blocks) >= 8
+  namespace: dict = {"__name__": "usage"}
+  for number, block in enumerate(blocks, 1):
+    try:
+      exec(compile(block, f"docs/usage.md, block {number}", "exec"), namespace)
+    except Exception as error:
+      raise AssertionError(f"docs/usage.md block {number} failed: {error!r}\n{block}") from error
+
+
+def test_the_api_page_documents_every_public_name():
+  page = (ROOT / "docs" / "api.md").read_text()
+  documented = set(re.findall(r"^::: (tsoft_jax(?:\.\w+)*)$", page, re.M))
+  missing = [name for name in tsoft_jax.__all__ if name != "__version__"
+             and f"tsoft_jax.{name}" not in documented]  # fmt: skip
+  assert not missing, missing
+  assert "tsoft_jax.rejax" in documented and "`tsoft_jax.__version__`" in page
+
+
+def test_the_site_builds_strictly_with_the_api_and_the_studies(tmp_path):
+  pytest.importorskip("mkdocs")
+  site = tmp_path / "site"
+  done = subprocess.run(
+    [sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(site)],
+    cwd=ROOT, capture_output=True, text=True, env={"NO_MKDOCS_2_WARNING": "1",
+    **__import__("os").environ},
+  )  # fmt: skip
+  assert done.returncode == 0, done.stderr[-3000:]
+  api = (site / "api" / "index.html").read_text()
+  for name in ("tsoft_incremental_update", "TSoftState", "TSoftSAC", "TSoftDQN"):
+    assert f'id="tsoft_jax.{name}"' in api or f'id="tsoft_jax.rejax.{name}"' in api, name
+  study = (site / "offpolicy" / "index.html").read_text()
+  images = re.findall(r'<img[^>]+src="([^"]+)"', study)
+  assert images, "the study page shows no figure"
+  for src in images:
+    assert (site / "offpolicy" / src).resolve().is_file(), src
+  footer = (site / "index.html").read_text()
+  assert f"tsoft_jax {tsoft_jax.__version__}" in footer and "built from commit" in footer
