@@ -23,14 +23,15 @@ Examples:
   >>> import jax
   >>> from tsoft_jax import tsoft_statistics
   >>> from tsoft_jax.rejax import TSoftSAC
-  >>> algo = TSoftSAC.create(env="Pendulum-v1", nu=1.0, polyak=0.995,
-  ...                        total_timesteps=1024, eval_freq=1024, fill_buffer=256)
-  >>> train_state, (lengths, returns) = jax.jit(algo.train)(jax.random.PRNGKey(0))
-  >>> lengths.shape  # an evaluation before training and one after, 128 episodes each
-  (2, 128)
-  >>> stats = tsoft_statistics(train_state.critic_target_tsoft)
-  >>> bool(0.0 < stats["rate_mean"] < 1.0)
-  True
+  >>> algo = TSoftSAC.create(env="Pendulum-v1", nu=1.0, polyak=0.995)
+  >>> train_state = algo.init_state(jax.random.PRNGKey(0))
+  >>> stats = tsoft_statistics(train_state.critic_target_tsoft)  # beside the critic target
+  >>> round(float(stats["rate_mean"]), 6)  # tau_i start at tau = 1 - polyak
+  0.005
+
+  `algo.train(key)` is rejax's: `jax.jit(algo.train)(key)` trains, and vmapping it over
+  `nu` and seeds runs soft and t-soft agents in one program (README, "In rejax's SAC, TD3
+  and DQN", whose block tests/test_rejax.py runs).
 
 Needs rejax 0.1.3 with gymnax < 1 (gymnax 1.x's `step` returns one more value than
 rejax 0.1.3's evaluation unpacks); `pip install "tsoft_jax[rejax]"` installs both.
