@@ -477,14 +477,19 @@ class AgentSpec(NamedTuple):
 
   A pytree whose leaves get a leading agent axis (`StudyConfig.agent_inputs`): the target
   update (n, tau, nu, and the rule's eps and warm start), the networks it applies to, and
-  the float hyper-parameters of the agent and the optimizer. The static fields
-  (`AgentConfig.policy_regularizer`) are shared by all agents.
+  the float hyper-parameters of the agent and the optimizer, and the step cap. The static
+  fields (`AgentConfig.policy_regularizer`) are shared by all agents.
+
+  `step_cap` is the agent's learning steps at most (int32; `TaskConfig.step_budget`): traced,
+  so studies that differ only in `TaskConfig.max_steps` compile the same program. None stands
+  for the compiled budget (`make_train`'s), for specs built by hand.
   """
 
   method: tsoft_jax.TargetUpdateConfig
   agent: AgentConfig
   optimizer: OptimizerConfig
   targets: TargetNetworks = TargetNetworks()
+  step_cap: jax.Array | None = None
 
 
 # Episode-log columns kept per agent and episode (episode means of per-step values, except
@@ -594,6 +599,7 @@ class StudyConfig:
           for net in TargetNetworks._fields
         )
       ),
+      step_cap=jnp.full((len(grid),), self.task.step_budget, jnp.int32),
     )
     return seeds, spec
 

@@ -133,7 +133,8 @@ def step_agents(
   # A finished agent is frozen: its networks, targets, counters, log and environment stop
   # changing. Its optimiser and trace buffers, never read again, are not masked: a select
   # over them would cost a pass over the whole state on every step.
-  active = (carry.episodes < budget) & (carry.steps < max_steps)
+  cap = max_steps if specs.step_cap is None else specs.step_cap  # traced: any cap, one program
+  active = (carry.episodes < budget) & (carry.steps < cap)
   key, key_act = jax.vmap(jax.random.split, out_axes=1)(carry.key)
   low, high = env.action_low, env.action_high
   env_state = env.step_many(carry.env, distributions.to_env_action(carry.action, low, high))

@@ -49,9 +49,14 @@ def pytest_configure(config):
     os.environ["JAX_COMPILATION_CACHE_DIR"] = _SESSION_CACHE[0]
   import jax
 
-  jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
   # Every program: the tests' are small, and most compile in under JAX's default of 1 s.
-  jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+  # Through the environment too, for the subprocesses the tests start.
+  os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+  jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+  jax.config.update(
+    "jax_persistent_cache_min_compile_time_secs",
+    float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]),
+  )
 
   from experiments import compat
 

@@ -14,6 +14,7 @@ import threading
 import time
 from pathlib import Path
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -144,22 +145,38 @@ def test_resume_equals_uninterrupted(tmp_path):
 
 
 def test_a_step_cap_ends_every_agent_at_its_cap(tmp_path):
-  # Episodes of 10 steps, 5 of them budgeted, capped at 23 steps: two logged episodes each,
-  # the third cut by the cap (not logged), and the study is finished and tested.
+  # TINY's episodes of 10 steps, 2 of them budgeted, capped at 13 steps: one logged episode
+  # each, the second cut by the cap (not logged), and the study is finished and tested. The
+  # cap is traced (`AgentSpec.step_cap`): the program is TINY's, read from the session's
+  # compilation cache (tests/conftest.py), not compiled again.
   out = tmp_path / "capped"
   argv = ["run", *TINY, "--out", str(out)]
-  argv[argv.index("--episodes") + 1] = "5"
-  assert cli.main([*argv, "--max-steps", "23"]) == 0
+  assert cli.main([*argv, "--max-steps", "13"]) == 0
   rows = results.read_csv(out / "episodes.csv")
-  assert len(rows) == 4 * 2 and {r["length"] for r in rows} == {"10"}
+  assert len(rows) == 4 * 1 and {r["length"] for r in rows} == {"10"}
   assert len(results.read_csv(out / "scores.csv")) == 4
   config = json.loads((out / "config.json").read_text())
-  assert config["study"]["task"]["max_steps"] == 23
+  assert config["study"]["task"]["max_steps"] == 13
   # A folder written before the cap existed (no max_steps in its config.json) still matches.
   del config["study"]["task"]["max_steps"]
   (out / "config.json").write_text(json.dumps(config))
-  assert cli.main([*argv, "--max-steps", "23"]) == 2  # another study: the cap differs
+  assert cli.main([*argv, "--max-steps", "13"]) == 2  # another study: the cap differs
   # (An uncapped folder of that age resumes: test_cli_runs_a_tiny_study_end_to_end.)
+
+
+def test_the_step_cap_is_traced_so_any_caps_share_one_program():
+  config = tiny_config()
+  seeds, specs = config.agent_inputs()
+  np.testing.assert_array_equal(specs.step_cap, 20)  # TINY's budget: 2 episodes of 10 steps
+  mixed = (seeds, specs._replace(step_cap=jnp.array([13, 20, 13, 20], jnp.int32)))
+  family = study.actor_critic_family(config)
+  program = engine.compile_family(family, mixed)
+  assert engine.compile_family(family, (seeds, specs)) is program  # one program, any caps
+  placed = engine.place_inputs(mixed, program.sharding)
+  carry = program.init(placed)
+  for _ in range(3):  # 21 steps: every agent at its cap
+    carry = program.run_chunk(carry, placed)
+  np.testing.assert_array_equal(np.asarray(carry.steps), [13, 20, 13, 20])
 
 
 def test_ctrl_c_leaves_a_usable_checkpoint(tmp_path, monkeypatch):
