@@ -16,11 +16,14 @@ nav:
   - Getting started: index.md
   - The t-soft rule: algorithm.md
   - Using it: usage.md
+  - The library in depth: guide.md
   - API reference: api.md
   - Studies:
       - The paper's study, reproduced: reproduction.md
       - Replay agents (SAC, TD3, DQN): offpolicy.md
+  - Running the experiments: experiments.md
   - Benchmarks: benchmarks.md
+  - Development: development.md
   - Changelog: changelog.md
 markdown_extensions:
   - admonition

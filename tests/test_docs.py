@@ -15,12 +15,16 @@ USAGE = ROOT / "docs" / "usage.md"
 
 
 def _blocks(path: Path) -> list[str]:
-  return re.findall(r"^```python\n(.*?)^```$", path.read_text(), re.M | re.S)
+  """The page's python blocks, but those marked `<!-- snippet: NAME -->` (tests/test_rejax.py
+  runs them: they train)."""
+  found = re.findall(r"^(<!-- snippet: [\w-]+ -->\n)?```python\n(.*?)^```$", path.read_text(),
+                     re.M | re.S)  # fmt: skip
+  return [block for marker, block in found if not marker]
 
 
 def test_the_usage_page_runs_top_to_bottom():
   """Every python block of docs/usage.md, in order, in one namespace (as a reader pastes
-  them); the rejax blocks it includes from the README run in tests/test_rejax.py."""
+  them); its rejax blocks run in tests/test_rejax.py."""
   blocks = _blocks(USAGE)
   assert len(blocks) >= 8
   namespace: dict = {"__name__": "usage"}

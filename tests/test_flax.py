@@ -53,7 +53,7 @@ def test_nnx_param_state(make_nnx_net):
 
 
 def test_flax_train_state_quick_start():
-  # The README's TrainState quick start, on a tiny linen model.
+  # The TrainState example of docs/usage.md, on a tiny linen model.
   from typing import Any
 
   from flax.training import train_state

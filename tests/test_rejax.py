@@ -62,18 +62,19 @@ def test_nu_inf_is_rejax_number_for_number(agent):
 
 
 @functools.cache
-def _readme_run(name: str = "rejax"):
-  """A README block, run as written (`rejax`: soft and t-soft SAC, 3 seeds, one program)."""
-  readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
-  block = readme.split(f"<!-- README snippet: {name} -->\n```python\n", 1)[1].split("```", 1)[0]
+def _usage_block(name: str = "rejax"):
+  """A block of docs/usage.md, run as written (`rejax`: soft and t-soft SAC, 3 seeds, one
+  program); tests/test_docs.py runs the page's other blocks."""
+  page = (Path(__file__).resolve().parent.parent / "docs" / "usage.md").read_text()
+  block = page.split(f"<!-- snippet: {name} -->\n```python\n", 1)[1].split("```", 1)[0]
   scope: dict = {}
-  exec(compile(block, "README.md", "exec"), scope)
+  exec(compile(block, "docs/usage.md", "exec"), scope)
   return scope
 
 
-def test_readme_dqn_snippet_runs():
-  """The README's DQN block: soft and t-soft DQN on CartPole, 2 seeds, one program."""
-  scope = _readme_run("rejax-dqn")
+def test_the_usage_pages_dqn_block_runs():
+  """The usage page's DQN block: soft and t-soft DQN on CartPole, 2 seeds, one program."""
+  scope = _usage_block("rejax-dqn")
   returns, ts = scope["returns"], scope["ts"]
   assert returns.shape == (2, 2, 2, 128)  # (nu, seed, evaluation, episode)
   assert np.all(np.isfinite(returns))
@@ -82,8 +83,8 @@ def test_readme_dqn_snippet_runs():
   assert np.all((rate[1] > 0.0025) & (rate[1] < 0.01))  # nu = 1: near tau, not frozen
 
 
-def test_readme_snippet_runs():
-  scope = _readme_run()
+def test_the_usage_pages_sac_block_runs():
+  scope = _usage_block()
   returns, ts = scope["returns"], scope["ts"]
   assert returns.shape == (2, 3, 3, 128)  # (nu, seed, evaluation, episode)
   assert np.all(np.isfinite(returns))
@@ -93,7 +94,7 @@ def test_readme_snippet_runs():
 
 
 def test_tsoft_state_survives_vmap_over_seeds_and_nu():
-  ts = _readme_run()["ts"]
+  ts = _usage_block()["ts"]
   state = ts.critic_target_tsoft
   assert isinstance(state, tsoft_jax.TSoftState)
   for leaf in jax.tree.leaves(state):

@@ -30,8 +30,8 @@ Examples:
   0.005
 
   `algo.train(key)` is rejax's: `jax.jit(algo.train)(key)` trains, and vmapping it over
-  `nu` and seeds runs soft and t-soft agents in one program (README, "In rejax's SAC, TD3
-  and DQN", whose block tests/test_rejax.py runs).
+  `nu` and seeds runs soft and t-soft agents in one program (docs/usage.md, "In rejax's SAC,
+  TD3 and DQN", whose blocks tests/test_rejax.py runs).
 
 Needs rejax 0.1.3 with gymnax < 1 (gymnax 1.x's `step` returns one more value than
 rejax 0.1.3's evaluation unpacks); `pip install "tsoft_jax[rejax]"` installs both.
