@@ -5,9 +5,9 @@ Chromium (Debian's `chromium` and `chromium-driver`, through selenium).
 
 checks that the front page renders with its title, that the API page's DOM holds
 `tsoft_jax.tsoft_incremental_update`'s signature, and that every figure of the study pages
-(and of the library page) loaded (no broken image), and saves a screenshot of each page. `.ci/browser-check` installs
-Chromium, builds the site and runs it. Exit status 0 when every check passed; each failure is
-one line.
+(and of the library page) loaded (no broken image), and saves a screenshot of each page.
+`.ci/browser-check` installs Chromium, builds the site and runs it. Exit status 0 when every
+check passed; each failure is one line.
 """
 
 from __future__ import annotations
