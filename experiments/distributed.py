@@ -92,7 +92,58 @@ def initialize(args: argparse.Namespace) -> bool:
     jax.distributed.initialize(**kwargs)
   else:
     jax.distributed.initialize(args.coordinator, args.num_processes, args.process_id, **kwargs)
+  share_cpu_compilation_cache()
   return jax.process_count() > 1
+
+
+def _host_cpu() -> bytes:
+  """What XLA:CPU compiles for on this host: the machine, and on Linux the first core's
+  model and instruction-set flags (an executable compiled for one CPU may not run on another)."""
+  import platform
+
+  text = f"{platform.machine()} {platform.processor()}"
+  try:
+    with open("/proc/cpuinfo") as info:
+      lines = info.read().split("\n\n")[0].splitlines()
+    text += "".join(line for line in lines if line.startswith(("model name", "flags")))
+  except OSError:
+    pass
+  return text.encode()
+
+
+def share_cpu_compilation_cache() -> bool:
+  """Lets every process of a CPU study load the programs process 0 compiled and cached.
+
+  JAX writes the persistent compilation cache from process 0 only, and on CPU its cache
+  key holds a topology fingerprint that differs between the processes of one study (jax
+  0.10: `cache_key._hash_accelerator_config`). So every other process missed the cache and
+  compiled the study's programs again at each launch: in a resumed two-process launch of
+  the suite's tiny study, process 1 spent 49 s of CPU against process 0's 20 s, and process
+  0 waited for it (2026-12-22). On CPU the key here hashes the global devices (their ids
+  and processes, the same in every process) and this host's CPU (`_host_cpu`: a process on
+  another kind of CPU keeps a key of its own). Other platforms keep JAX's key. Returns
+  whether the key was changed: False where JAX no longer has that function (the cache then
+  works as JAX's does)."""
+  try:
+    from jax._src import cache_key
+  except ImportError:
+    return False
+  original = getattr(cache_key, "_hash_accelerator_config", None)
+  if original is None:
+    return False
+  if getattr(original, "shares_cpu_programs", False):
+    return True
+  host = _host_cpu()
+
+  def hash_accelerator_config(hash_obj, accelerators) -> None:
+    devices = list(accelerators.flat)
+    if not devices or any(device.platform != "cpu" for device in devices):
+      return original(hash_obj, accelerators)
+    hash_obj.update(repr([(d.id, d.process_index) for d in devices]).encode() + host)
+
+  hash_accelerator_config.shares_cpu_programs = True
+  cache_key._hash_accelerator_config = hash_accelerator_config
+  return True
 
 
 def is_primary() -> bool:

@@ -107,7 +107,8 @@ def test_two_processes_killed_and_resumed_write_one_process_csvs_byte_for_byte(
   chunk, and both stop after the same chunk, saved, process 0 saying so in one line. Process
   1's file of that chunk is then damaged, and the same commands again name it, go back a
   chunk and finish the study with the CSVs of one process with two devices, byte for byte
-  (the per-device programs are the same). One test for all: each launch compiles."""
+  (the per-device programs are the same). One test for all: each launch starts JAX and
+  traces its programs (process 1 loads process 0's from the cache)."""
   out = tmp_path / "two"
   steps = out / "checkpoint.shards"
   # Process 1's disk is full for the second chunk it saves (injected): both stop there in the
@@ -192,3 +193,16 @@ def test_every_command_that_trains_takes_the_topology(command, capsys):
   for flag in ("--coordinator", "--num-processes", "--process-id", "--distributed",
                "--cpu-devices", "--heartbeat-timeout"):  # fmt: skip
     assert flag in shown, (command, flag)
+
+
+def test_the_cpu_cache_key_part_that_studies_replace_is_still_in_jax():
+  """`distributed.share_cpu_compilation_cache` replaces JAX's hash of the devices in its
+  cache key. If a JAX of the lock renames it, the multi-process launches above still pass,
+  only slower (every process but 0 compiles): this says so. Not called here, since changing
+  the key in this worker would make it miss the programs the other worker cached."""
+  import inspect
+
+  from jax._src import cache_key
+
+  hash_devices = cache_key._hash_accelerator_config
+  assert list(inspect.signature(hash_devices).parameters) == ["hash_obj", "accelerators"]
