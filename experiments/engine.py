@@ -1022,7 +1022,10 @@ class Compiled(NamedTuple):
   carry: Any  # its shapes (`jax.ShapeDtypeStruct` leaves)
   init: Any
   run_chunk: Any
-  evaluate: Any
+  # `() -> program`: traced, lowered and compiled (or loaded from the cache) at the first
+  # call, since a launch that stops before the budget is done never evaluates. Tracing and
+  # lowering it was about 40% of a launch's tracing (the cart-pole's: 6 s of 10 s).
+  evaluate: Callable[[], Any]
 
 
 def compile_family(family: Family, inputs: Any) -> Compiled:
@@ -1049,7 +1052,9 @@ def compiled_program(family: Family, treedef: Any, shapes: tuple) -> Compiled:
   init, carry = lowered.compile(), lowered.out_info
   run_chunk = jit(per_device(family.run_chunk, sharding, 2), donate_argnums=0)
   run_chunk = run_chunk.lower(carry, placed).compile()
-  evaluate = jit(per_device(family.evaluate, sharding, 2)).lower(carry, placed).compile()
+  evaluate = functools.cache(
+    lambda: jit(per_device(family.evaluate, sharding, 2)).lower(carry, placed).compile()
+  )
   return Compiled(sharding, carry, init, run_chunk, evaluate)
 
 
@@ -1173,9 +1178,14 @@ def run(
   bar.close()
   if not counts.finished:
     return {"finished": False, "out_dir": str(out_dir)}
-  scores = host_view(program.evaluate(carry, placed))
-  outputs = host_view(family.outputs(carry))
   loop_s = time.perf_counter() - looped
+  compiling = time.perf_counter()
+  evaluate = program.evaluate()
+  compile_s += time.perf_counter() - compiling
+  if jax.process_count() > 1:  # as before the first chunk: a process that compiled is behind
+    _wait_for_every_process("compiled the evaluation")
+  scores = host_view(evaluate(carry, placed))
+  outputs = host_view(family.outputs(carry))
   timing = {
     "compile_s": round(compile_s, 1),
     "wall_s": round(time.perf_counter() - start, 1),
