@@ -6,8 +6,9 @@ Chromium (Debian's `chromium` and `chromium-driver`, through selenium).
 checks that the front page renders with its title, that the API page's DOM holds
 `tsoft_jax.tsoft_incremental_update`'s signature, and that every figure of the study pages
 (and of the library page) loaded (no broken image), and saves a screenshot of each page.
-`.ci/browser-check` installs Chromium, builds the site and runs it. Exit status 0 when every
-check passed; each failure is one line.
+`.ci/browser-check` installs Chromium, builds the site and runs it; tests/test_docs.py runs
+it on the suite's build of the site where Chromium is installed (.ci/run installs it). Exit
+status 0 when every check passed; each failure is one line.
 """
 
 from __future__ import annotations
@@ -41,16 +42,22 @@ def _serve(site: Path) -> tuple[http.server.ThreadingHTTPServer, str]:
   return server, f"http://127.0.0.1:{server.server_address[1]}/"
 
 
+CHROMIUM, CHROMEDRIVER = "/usr/bin/chromium", "/usr/bin/chromedriver"  # Debian's packages
+PAGE_LOAD_S = 60  # a page that takes longer fails the check instead of hanging it
+
+
 def _browser():
   from selenium import webdriver
   from selenium.webdriver.chrome.service import Service
 
   options = webdriver.ChromeOptions()
-  options.binary_location = "/usr/bin/chromium"
+  options.binary_location = CHROMIUM
   for flag in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage",
                "--window-size=1280,1600"):  # fmt: skip
     options.add_argument(flag)
-  return webdriver.Chrome(service=Service("/usr/bin/chromedriver"), options=options)
+  driver = webdriver.Chrome(service=Service(CHROMEDRIVER), options=options)
+  driver.set_page_load_timeout(PAGE_LOAD_S)
+  return driver
 
 
 def check(site: Path, screenshots: Path) -> list[str]:
