@@ -1023,8 +1023,8 @@ class Compiled(NamedTuple):
   init: Any
   run_chunk: Any
   # `() -> program`: traced, lowered and compiled (or loaded from the cache) at the first
-  # call, since a launch that stops before the budget is done never evaluates. Tracing and
-  # lowering it was about 40% of a launch's tracing (the cart-pole's: 6 s of 10 s).
+  # call, since a launch that stops before the budget is done never evaluates. The
+  # cart-pole's evaluation took 6 s of the 10 s that it and the learning chunk take to lower.
   evaluate: Callable[[], Any]
 
 
