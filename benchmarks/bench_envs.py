@@ -102,7 +102,11 @@ def main() -> None:
   print("|---|---|---:|---:|---:|---:|---:|---:|---:|", flush=True)
   for task in args.tasks.split(","):
     for backend in args.backends.split(","):
-      zero = zero_action_terminations(task, backend)
+      try:
+        zero = zero_action_terminations(task, backend)
+      except ValueError as e:  # a pairing make_env rejects (a rebuild on another pipeline)
+        print(f"| {task} | {backend} | not run: {e} |||||||", flush=True)
+        continue
       for n_envs in map(int, args.batches.split(",")):
         r = measure(task, backend, n_envs)
         print(

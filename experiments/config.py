@@ -27,7 +27,11 @@ from flax import struct
 
 import tsoft_jax
 
-BACKENDS = ("generalized", "positional", "spring", "mjx")
+# Brax's physics pipelines, and "analytic": the cart-pole's equations of motion in closed form
+# (`experiments.envs.AnalyticCartPole`), a program small enough for the tests of the training
+# loop to compile in seconds.
+ANALYTIC_BACKEND = "analytic"
+BACKENDS = ("generalized", "positional", "spring", "mjx", ANALYTIC_BACKEND)
 
 
 class ReplayTask(NamedTuple):

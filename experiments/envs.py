@@ -35,13 +35,14 @@ from etils import epath
 from flax import struct
 
 from experiments import compat
-from experiments.config import BACKENDS, task_spec
+from experiments.config import ANALYTIC_BACKEND, BACKENDS, task_spec
 
 __all__ = [
   "CARTPOLE_DT",
   "PYBULLET_BACKENDS",
   "PYBULLET_DT",
   "REBUILT_ENVS",
+  "AnalyticCartPole",
   "CartPole",
   "DoublePendulum",
   "EnvState",
@@ -347,6 +348,83 @@ class CartPole(brax_base.PipelineEnv):
     return jnp.stack([q[1], qd[1], q[0], qd[0]])
 
 
+class AnalyticCartPole(brax_base.Env):
+  """`CartPole` in closed form: the same cart-pole, stepped by its equations of motion.
+
+  The bodies of `CartPole`'s model (a 1 kg cart; a 0.1 kg pole whose centre of mass is
+  l = 0.5 m above the hinge, inertia I = 0.00835417 kg m^2 about it), its force, termination,
+  reset and observation, but the physics is the Lagrangian of that two-body system solved
+  for the accelerations,
+
+    M x'' + m l cos(theta) theta'' = F + m l sin(theta) theta'^2
+    m l cos(theta) x'' + (I + m l^2) theta'' = m g l sin(theta),
+
+  with M = 1.1 kg, integrated by semi-implicit Euler over one 0.02 s step, as MuJoCo and
+  PyBullet integrate (`tests/test_envs.py` checks it against the Brax pipeline's steps). Its
+  program is a few dozen operations, where a Brax pipeline's step is thousands: the tests of
+  the training loop run on it (`--backend analytic`), so they compile in seconds. Its
+  `pipeline_state` is (x, theta, x_dot, theta_dot).
+  """
+
+  CART_MASS = 1.0  # kg
+  POLE_MASS = 0.1  # kg
+  POLE_COM = 0.5  # m from the hinge
+  POLE_INERTIA = 0.00835417  # kg m^2 about the centre of mass (the MJCF's, PyBullet's)
+
+  def reset(self, rng: jax.Array) -> brax_base.State:
+    return self.reset_at(jax.random.uniform(rng, (4,), minval=-0.05, maxval=0.05))
+
+  def reset_at(self, start: jax.Array) -> brax_base.State:
+    """The state at `start` = (theta, theta_dot, x, x_dot), PyBullet's order."""
+    theta, theta_dot, x, x_dot = jnp.asarray(start, jnp.float32)
+    physics = jnp.stack([x, theta, x_dot, theta_dot])
+    zero = jnp.zeros(())
+    return brax_base.State(physics, self._get_obs(physics), zero, zero, {}, {"time_out": zero})
+
+  def step(self, state: brax_base.State, action: jax.Array) -> brax_base.State:
+    x, theta, x_dot, theta_dot = state.pipeline_state
+    force = CARTPOLE_FORCE * jnp.clip(action[0], -1.0, 1.0)
+    m, ml = self.POLE_MASS, self.POLE_MASS * self.POLE_COM
+    total, hinge_inertia = self.CART_MASS + m, self.POLE_INERTIA + ml * self.POLE_COM
+    sin, cos = jnp.sin(theta), jnp.cos(theta)
+    b_x = force + ml * sin * theta_dot**2
+    b_theta = ml * PYBULLET_GRAVITY * sin
+    det = total * hinge_inertia - (ml * cos) ** 2
+    x_acc = (hinge_inertia * b_x - ml * cos * b_theta) / det
+    theta_acc = (total * b_theta - ml * cos * b_x) / det
+    # Semi-implicit Euler: the velocities first, then the positions with the new velocities.
+    x_dot, theta_dot = x_dot + CARTPOLE_DT * x_acc, theta_dot + CARTPOLE_DT * theta_acc
+    x, theta = x + CARTPOLE_DT * x_dot, theta + CARTPOLE_DT * theta_dot
+    physics = jnp.stack([x, theta, x_dot, theta_dot])
+    done = ((jnp.abs(x) > CartPole.X_LIMIT) | (jnp.abs(theta) > CartPole.THETA_LIMIT)).astype(
+      jnp.float32
+    )
+    return state.replace(
+      pipeline_state=physics, obs=self._get_obs(physics), reward=jnp.ones(()), done=done
+    )
+
+  @property
+  def observation_size(self) -> int:
+    return 4
+
+  @property
+  def action_size(self) -> int:
+    return 1
+
+  @property
+  def backend(self) -> str:
+    return ANALYTIC_BACKEND
+
+  @property
+  def dt(self) -> float:
+    """Seconds per step."""
+    return CARTPOLE_DT
+
+  def _get_obs(self, physics: jax.Array) -> jax.Array:
+    x, theta, x_dot, theta_dot = physics
+    return jnp.stack([theta, theta_dot, x, x_dot])
+
+
 # The PyBullet rebuilds, by the name `TaskSpec.env` gives them (every other task is one of
 # Brax's own environments, by its registry name).
 REBUILT_ENVS: dict[str, type[brax_base.PipelineEnv]] = {
@@ -389,7 +467,7 @@ class EpisodicEnv:
   task: str
   backend: str
   episode_length: int
-  brax_env: brax_base.PipelineEnv
+  brax_env: brax_base.Env
 
   @property
   def observation_size(self) -> int:
@@ -487,8 +565,9 @@ def make_env(
 
   Args:
     task: one of `TASKS`: swingup, double_pendulum, halfcheetah, ant, cartpole.
-    backend: one of `BACKENDS` (generalized, positional, spring, mjx), or None for
-      the task's measured default (`DEFAULT_BACKENDS`).
+    backend: one of `BACKENDS` (generalized, positional, spring, mjx; analytic: the
+      cart-pole's closed-form physics, `AnalyticCartPole`), or None for the task's measured
+      default (`DEFAULT_BACKENDS`).
     episode_length: the time limit, in steps, or None for the task's
       (`TaskSpec.episode_length`: 1000 as the paper, 200 for the cart-pole).
 
@@ -508,6 +587,13 @@ def make_env(
     raise ValueError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
   if int(episode_length) != episode_length or episode_length < 1:
     raise ValueError(f"episode_length must be a positive integer, got {episode_length}")
+  if backend == ANALYTIC_BACKEND:
+    if spec.env != "CartPole":
+      raise ValueError(
+        f"the {ANALYTIC_BACKEND!r} backend is the cart-pole's closed-form physics; "
+        f"{task} runs on a Brax backend: {', '.join(b for b in BACKENDS if b != ANALYTIC_BACKEND)}"
+      )
+    return EpisodicEnv(task, backend, int(episode_length), AnalyticCartPole())
   compat.check_physics()
   with _mjx_models_on_a_local_device():
     if spec.env in REBUILT_ENVS:

@@ -18,7 +18,7 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 # 40 episodes of 10 steps in chunks of 50 steps: 8 chunks, a checkpoint after each.
 STUDY = [
-  "run", "--task", "swingup", "--backend", "generalized", "--methods", "none,t-soft",
+  "run", "--task", "cartpole", "--backend", "analytic", "--methods", "none,t-soft",
   "--seeds", "2", "--episodes", "40", "--episode-length", "10", "--hidden-layers", "1",
   "--hidden-units", "8", "--chunk-steps", "50", "--test-episodes", "2", "--quiet",
 ]  # fmt: skip

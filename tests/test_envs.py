@@ -18,6 +18,8 @@ def test_unknown_task_or_backend_lists_the_valid_ones():
     make_env("swingup", backend="pybullet")
   with pytest.raises(ValueError, match="episode_length"):
     make_env("swingup", episode_length=0)
+  with pytest.raises(ValueError, match="closed-form physics; swingup runs on a Brax backend"):
+    make_env("swingup", backend="analytic")
   assert set(DEFAULT_BACKENDS) == set(TASKS)
   assert all(b in BACKENDS for b in DEFAULT_BACKENDS.values())
 

@@ -290,9 +290,10 @@ def cartpole_rollout(backend, force):
   return first_end, np.array(observations)
 
 
-# mjx only, to keep the suite short: generalized reproduces the same numbers
+# mjx, and the closed form the training loop's tests run on; not generalized, to keep the
+# suite short: it reproduces the same numbers
 # (`benchmarks/pybullet_reference.py --compare ... --backend generalized`).
-@pytest.mark.parametrize("backend", ["mjx"])
+@pytest.mark.parametrize("backend", ["mjx", "analytic"])
 def test_cartpole_matches_pybullet(backend):
   env, step, _, _ = task("cartpole", backend)
   assert float(env.brax_env.dt) == pytest.approx(CARTPOLE_DT)
@@ -307,8 +308,19 @@ def test_cartpole_matches_pybullet(backend):
   np.testing.assert_array_equal(steps, [r[5] for r in CARTPOLE_PYBULLET])
 
 
-def test_cartpole_reset_reward_limits_and_force():
-  env, step, reset, _ = task("cartpole")
+def test_the_closed_form_cartpole_steps_as_the_brax_pipeline():
+  # The same bodies and the same semi-implicit Euler step: the same states to float32
+  # rounding, over whole episodes (the pole falls well past 12 degrees in most of them).
+  for force in (lambda t: 10.0 * np.sin(0.2 * t), lambda t: 0.0, lambda t: 10.0):
+    mjx_steps, mjx_obs = cartpole_rollout("mjx", force)
+    steps, obs = cartpole_rollout("analytic", force)
+    np.testing.assert_array_equal(steps, mjx_steps)
+    np.testing.assert_allclose(obs, mjx_obs, atol=1e-5)
+
+
+@pytest.mark.parametrize("backend", ["mjx", "analytic"])
+def test_cartpole_reset_reward_limits_and_force(backend):
+  env, step, reset, _ = task("cartpole", backend)
   assert env.episode_length == 200 and env.observation_size == 4
   states = reset(jax.random.split(jax.random.PRNGKey(0), BATCH))
   assert bool(jnp.all(jnp.abs(states.obs) <= 0.05 + 1e-7))

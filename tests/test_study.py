@@ -24,7 +24,7 @@ from experiments import config as config_lib
 from experiments import engine, results, study
 
 TINY = [
-    "--task", "swingup", "--backend", "generalized", "--methods", "none,t-soft", "--seeds", "2",
+    "--task", "cartpole", "--backend", "analytic", "--methods", "none,t-soft", "--seeds", "2",
     "--episodes", "2", "--episode-length", "10", "--hidden-layers", "1", "--hidden-units", "8",
     "--chunk-steps", "7", "--test-episodes", "2", "--quiet",
 ]  # fmt: skip

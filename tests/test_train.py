@@ -18,7 +18,7 @@ TINY_NET = NetworkConfig(hidden_layers=1, hidden_units=8)
 def cartpole_trainer():
   # Cart-pole terminates at different times for different agents: good for masking.
   config = StudyConfig(
-    task=TaskConfig("cartpole", "generalized", episode_length=50, episodes=3),
+    task=TaskConfig("cartpole", "analytic", episode_length=50, episodes=3),
     methods=("none", "t-soft"),
     seeds=2,
     network=TINY_NET,
@@ -99,7 +99,7 @@ def test_returns_clearly_improve_over_a_random_policy():
   policy's and three times the agent's own first 20 episodes'. The test stops at the first
   chunk that shows it (the check after each chunk is deterministic: one seed, one program)."""
   config = StudyConfig(
-    task=TaskConfig("cartpole", "generalized", episode_length=200, episodes=300),
+    task=TaskConfig("cartpole", "analytic", episode_length=200, episodes=300),
     methods=("t-soft",),
     seeds=1,
     network=NetworkConfig(hidden_layers=2, hidden_units=32),
