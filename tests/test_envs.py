@@ -86,7 +86,9 @@ def test_truncation_keeps_the_true_last_observation_and_resets():
 
 
 def test_termination_is_not_truncation():
-  env = make_env("cartpole", backend="generalized", episode_length=1000)
+  # The episode logic is the physics' wrapper's: the closed-form cart-pole, which compiles in
+  # a fraction of a second, serves (it steps as the Brax pipeline, tests/test_pybullet_fidelity.py).
+  env = make_env("cartpole", backend="analytic", episode_length=1000)
   step = jax.jit(env.step)
   state = jax.jit(env.reset)(jax.random.PRNGKey(0))  # eager, its ops would compile one by one
   ended = None
@@ -115,7 +117,7 @@ def test_same_key_same_rollout():
 def test_step_many_is_the_vmapped_step_with_resets_only_when_an_episode_ends():
   # Cart-pole under full pushes: terminations at different times (7-9 steps) and
   # truncations at 12 (the gentle pushes).
-  env = make_env("cartpole", backend="generalized", episode_length=12)
+  env = make_env("cartpole", backend="analytic", episode_length=12)
   states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(5), 6))
   actions = jnp.array([-1.0, -0.05, 0.0, 0.0, 0.05, 1.0])[:, None]
 
