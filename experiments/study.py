@@ -122,6 +122,7 @@ def run_study(
     log, episodes = outputs
     results.write_results(out_dir, config, log, episodes, np.asarray(scores))
 
+  family = actor_critic_family(config)  # a task or backend that cannot run stops here
   with engine.exclusive(out_dir):  # one writer per folder
     engine.prepare_out_dir(
       out_dir,
@@ -131,7 +132,7 @@ def run_study(
       normalise=normalise,
     )
     outcome = engine.run(
-      actor_critic_family(config), config.agent_inputs(), out_dir, write, progress=progress,
+      family, config.agent_inputs(), out_dir, write, progress=progress,
       max_chunks=max_chunks,
     )  # fmt: skip
     if outcome["finished"]:

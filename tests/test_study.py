@@ -411,6 +411,15 @@ def test_bad_arguments_exit_with_a_clear_error(argv, message, capsys):
   assert message in capsys.readouterr().err
 
 
+def test_a_backend_the_task_cannot_run_on_stops_before_the_folder_is_made(tmp_path, capsys):
+  out = tmp_path / "never"
+  for backend, message in (("analytic", "closed-form"), ("spring", "mjx and generalized")):
+    argv = ["run", "--task", "swingup", "--backend", backend, "--out", str(out), "--quiet"]
+    assert cli.main(argv) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()
+
+
 def test_cli_defaults_are_the_config_dataclasses_own(monkeypatch):
   from experiments import config as config_lib
 
