@@ -360,7 +360,9 @@ class AnalyticCartPole(brax_base.Env):
     m l cos(theta) x'' + (I + m l^2) theta'' = m g l sin(theta),
 
   with M = 1.1 kg, integrated by semi-implicit Euler over one 0.02 s step, as MuJoCo and
-  PyBullet integrate (`tests/test_envs.py` checks it against the Brax pipeline's steps). Its
+  PyBullet integrate (the slider's +-15 m limit is left out: episodes end at 0.4 m).
+  `tests/test_pybullet_fidelity.py` checks it against the Brax pipeline's steps and
+  PyBullet's numbers. Its
   program is a few dozen operations, where a Brax pipeline's step is thousands: the tests of
   the training loop run on it (`--backend analytic`), so they compile in seconds. Its
   `pipeline_state` is (x, theta, x_dot, theta_dot).
