@@ -7,6 +7,7 @@ python -m experiments reproduce --out DIR [--budget-scale 0.1] [--max-steps N]
 python -m experiments merge PART PART ... --out DIR   (parts: disjoint seeds or methods)
 python -m experiments audit DIR [DIR ...]   (the numbers the reports round or do not print)
 python -m experiments leaf-stats DIR        (per-leaf t-soft statistics, from a checkpoint)
+python -m experiments policies DIR          (final policies, deterministic and stochastic)
 python -m experiments selection run|report ...   (the appendix's CartPole selection study)
 python -m experiments offpolicy run|report ...   (soft vs t-soft in rejax's SAC and TD3)
 
@@ -145,6 +146,7 @@ _DELEGATED = {
   "offpolicy": ("experiments.offpolicy", "soft vs t-soft in rejax's SAC and TD3: run, report"),
   "selection": ("experiments.selection", "the appendix's CartPole selection study: run, report"),
   "leaf-stats": ("experiments.leaf_stats", "a study's per-leaf t-soft statistics (checkpoint)"),
+  "policies": ("experiments.policies", "a study's final policies, deterministic and stochastic"),
 }
 
 
@@ -250,15 +252,18 @@ def _finish(out_dir: Path) -> None:
 def main(argv: list[str] | None = None) -> int:
   from experiments.config import StudyConfig
 
-  args = build_parser().parse_args(argv)
-  if args.command in _DELEGATED:
+  argv = sys.argv[1:] if argv is None else argv
+  if argv and argv[0] in _DELEGATED:
+    # Straight to the subcommand's own parser: argparse's REMAINDER would not take a leading
+    # option such as `--help` (`python -m experiments offpolicy --help`).
     import importlib
 
-    if args.command != "offpolicy":  # offpolicy silences what it needs itself, once it runs
+    if argv[0] != "offpolicy":  # offpolicy silences what it needs itself, once it runs
       from experiments import noise
 
       noise.silence()
-    return importlib.import_module(_DELEGATED[args.command][0]).main(args.rest)
+    return importlib.import_module(_DELEGATED[argv[0]][0]).main(argv[1:])
+  args = build_parser().parse_args(argv)
   # plot and report read the CSVs only: they import no physics engine.
   from experiments import results
 

@@ -186,6 +186,62 @@ def bookkeep_one(budget: int, carry, agent_state, env_state, ahead, key, row, en
   )
 
 
+class PolicyOutputs(NamedTuple):
+  """What a policy output along an episode, means over its steps: |mu|, the share of
+  mu's entries beyond the action bounds (|mu| > 1: clipped), sigma, and nu_pi."""
+
+  abs_loc: jax.Array
+  loc_beyond_bounds: jax.Array
+  scale: jax.Array
+  df: jax.Array
+
+
+def test_rollouts(
+  env: EpisodicEnv,
+  networks: agent_lib.Networks,
+  test_episodes: int,
+  params: Any,
+  seed: jax.Array,
+  noise_key: jax.Array | None = None,
+) -> tuple[jax.Array, PolicyOutputs]:
+  """`test_episodes` episodes of one agent's policy from the test protocol's starts.
+
+  Without `noise_key`, the protocol's deterministic policy (the location mu of eta);
+  with it, the same starts with actions sampled from the policy, as it acts while
+  learning. Returns each episode's return and its `PolicyOutputs`.
+  """
+  keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), 1_000_003), test_episodes)
+  states = jax.vmap(env.reset)(keys)
+  low, high = env.action_low, env.action_high
+
+  def body(c, step_key):
+    states, returns, alive, sums = c
+    dist = jax.vmap(lambda o: networks.policy.apply({"params": params["policy"]}, o))(states.obs)
+    action = dist.loc if step_key is None else distributions.sample(step_key, dist)
+    states = jax.vmap(env.step)(states, distributions.to_env_action(action, low, high))
+    returns = returns + alive * states.reward
+    outputs = PolicyOutputs(
+      abs_loc=jnp.mean(jnp.abs(dist.loc), -1),
+      loc_beyond_bounds=jnp.mean(jnp.abs(dist.loc) > 1, -1),
+      scale=jnp.mean(dist.scale, -1),
+      df=dist.df,
+    )
+    sums = jax.tree.map(lambda total, x: total + alive * x, sums, (1.0, *outputs))
+    ended = jnp.maximum(states.terminated, states.truncated)
+    return (states, returns, alive * (1.0 - ended), sums), None
+
+  zeros = jnp.zeros((test_episodes,))
+  step_keys = None if noise_key is None else jax.random.split(noise_key, env.episode_length)
+  (_, returns, _, sums), _ = jax.lax.scan(
+    body,
+    (states, zeros, jnp.ones_like(zeros), (zeros,) * 5),
+    step_keys,
+    length=env.episode_length,
+  )
+  steps, *means = sums
+  return returns, PolicyOutputs(*(m / steps for m in means))
+
+
 def evaluate_agent(
   env: EpisodicEnv,
   networks: agent_lib.Networks,
@@ -194,23 +250,7 @@ def evaluate_agent(
   seed: jax.Array,
 ) -> jax.Array:
   """The test protocol for one agent: `test_episodes` returns of its deterministic policy."""
-  keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), 1_000_003), test_episodes)
-  states = jax.vmap(env.reset)(keys)
-  low, high = env.action_low, env.action_high
-
-  def body(c, _):
-    states, returns, alive = c
-    action = jax.vmap(lambda o: agent_lib.act_deterministic(networks, params, o))(states.obs)
-    states = jax.vmap(env.step)(states, distributions.to_env_action(action, low, high))
-    returns = returns + alive * states.reward
-    ended = jnp.maximum(states.terminated, states.truncated)
-    return (states, returns, alive * (1.0 - ended)), None
-
-  zeros = jnp.zeros((test_episodes,))
-  (_, returns, _), _ = jax.lax.scan(
-    body, (states, zeros, jnp.ones_like(zeros)), None, length=env.episode_length
-  )
-  return returns
+  return test_rollouts(env, networks, test_episodes, params, seed)[0]
 
 
 def make_train(config: StudyConfig) -> Trainer:

@@ -626,6 +626,28 @@ def test_leaf_stats_reads_a_studys_checkpoint(tmp_path, capsys):
   assert cli.main(["leaf-stats", str(out)]) == 0 and (out / "leaf_stats.md").read_text() == text
 
 
+def test_policies_reads_a_studys_checkpoint_and_repeats_its_test_returns(tmp_path, capsys):
+  out = tmp_path / "study"
+  assert cli.main(["run", *TINY, "--out", str(out)]) == 0
+  assert cli.main(["policies", str(out)]) == 0
+  text = (out / "policies.md").read_text()
+  rows = [line.split(" | ") for line in text.splitlines() if line.startswith("| none |")]
+  rows += [line.split(" | ") for line in text.splitlines() if line.startswith("| t-soft |")]
+  assert len(rows) == 4 and "over 2 episodes each" in text  # TINY's test_episodes
+  # The deterministic policy from the protocol's starts is the study's own test: its median
+  # is scores.csv's, agent by agent.
+  scores = {
+    (r["method"], r["seed"]): float(r["test_median"]) for r in results.read_csv(out / "scores.csv")
+  }
+  for row in rows:
+    method, seed = row[0].strip("| "), row[1]
+    assert float(row[2].split(" (")[0]) == pytest.approx(scores[(method, seed)], abs=0.05)
+    assert 2.0 <= float(row[7].strip(" |")) < 1e3  # nu_pi >= min_df
+  assert cli.main(["policies", str(tmp_path)]) == 2 and "no checkpoint" in capsys.readouterr().err
+  with pytest.raises(SystemExit):
+    cli.main(["policies", str(out), "--episodes", "0"])
+
+
 @pytest.mark.parametrize(
   ("module", "command"),
   [("offpolicy", "offpolicy"), ("selection", "selection"), ("leaf_stats", "leaf-stats")],
@@ -640,6 +662,14 @@ def test_the_old_entry_points_name_the_new_command(module, command):
     f"python -m experiments.{module} is now: python -m experiments {command}"
     + (" DIR" if command == "leaf-stats" else " ...")
   ]
+
+
+@pytest.mark.parametrize("command", ["offpolicy", "selection", "leaf-stats", "policies"])
+def test_each_subcommand_with_a_parser_of_its_own_prints_its_help(command, capsys):
+  with pytest.raises(SystemExit) as exit_info:
+    cli.main([command, "--help"])
+  assert exit_info.value.code == 0
+  assert capsys.readouterr().out.startswith(f"usage: python -m experiments {command} ")
 
 
 def test_every_committed_config_reads_as_the_rule_it_ran():

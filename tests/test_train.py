@@ -235,6 +235,28 @@ def test_the_target_rule_reaches_the_tsoft_update():
   assert float(specs.method.eps[3]) == 0.0 and bool(specs.method.warm_start[3])
 
 
+def test_test_rollouts_are_the_protocol_without_noise_and_sampled_with_it():
+  from experiments.train import test_rollouts
+
+  config, trainer, init, run_chunk = cartpole_trainer()
+  seeds, specs = config.agent_inputs()
+  carry = run_chunk(init(seeds, specs), specs)
+  params = jax.tree.map(lambda x: x[1], carry.agent.params)
+  rollouts = jax.jit(
+    lambda key: test_rollouts(trainer.env, trainer.networks, 16, params, seeds[1], key)
+  )
+  plain, outputs = jax.jit(
+    lambda: test_rollouts(trainer.env, trainer.networks, 16, params, seeds[1])
+  )()
+  np.testing.assert_array_equal(plain[:2], trainer.evaluate(carry, seeds)[1])  # the protocol
+  sampled, _ = rollouts(jax.random.PRNGKey(0))
+  again, _ = rollouts(jax.random.PRNGKey(0))
+  np.testing.assert_array_equal(sampled, again)  # the noise is the key's alone
+  assert not np.array_equal(sampled, plain)  # the untrained policy's noise matters
+  assert np.all((outputs.loc_beyond_bounds >= 0) & (outputs.loc_beyond_bounds <= 1))
+  assert np.all(outputs.df >= config.network.min_df) and np.all(outputs.scale > 0)
+
+
 def test_log_row_is_built_by_name():
   from experiments.train import log_row
 
