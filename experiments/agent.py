@@ -166,11 +166,6 @@ def look_ahead(
   )
 
 
-def act_deterministic(networks: Networks, params: Any, obs: jax.Array) -> jax.Array:
-  """The test policy: the location mu of the main policy eta."""
-  return networks.policy.apply({"params": params["policy"]}, obs).loc
-
-
 def importance_weights(
   td_error: jax.Array, ratio: jax.Array, epsilon: jax.Array, regularizer: str
 ) -> tuple[jax.Array, jax.Array]:
