@@ -14,7 +14,6 @@ the repository's results): run it before deleting one.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from pathlib import Path
@@ -25,19 +24,13 @@ import numpy as np
 if __name__ == "__main__":  # the old entry point: one line naming the command
   sys.exit("python -m experiments.leaf_stats is now: python -m experiments leaf-stats DIR")
 
-from experiments import engine, results, study
-from experiments.config import CHECKPOINT_FILE, CONFIG_FILE, config_from_dict
-from experiments.train import make_train
+from experiments import results, study
+from experiments.config import CHECKPOINT_FILE
 
 
 def leaf_table(out_dir: Path) -> str:
   """The Markdown table of the docstring for the study in `out_dir`."""
-  config = study.resolved(
-    config_from_dict(json.loads((out_dir / CONFIG_FILE).read_text())["study"])
-  )
-  trainer = make_train(config)
-  seeds, specs = config.agent_inputs()
-  carry, _ = engine.load_checkpoint(out_dir, jax.eval_shape(trainer.init, seeds, specs))
+  config, _trainer, carry, (_seeds, specs) = study.load_final_agents(out_dir)
   agent = jax.device_get(carry.agent)
   eps = np.asarray(specs.method.eps)
   warm = np.asarray(specs.method.warm_start) != 0

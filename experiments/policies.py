@@ -17,16 +17,15 @@ Needs the study's checkpoint (not kept in the repository's results).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 import jax
 import numpy as np
 
-from experiments import engine, study
-from experiments.config import CHECKPOINT_FILE, CONFIG_FILE, config_from_dict
-from experiments.train import make_train, test_rollouts
+from experiments import study
+from experiments.config import CHECKPOINT_FILE
+from experiments.train import test_rollouts
 
 # The stochastic episodes' action noise: its own stream, apart from the starts' and learning's.
 NOISE_STREAM = 2_000_003
@@ -36,12 +35,7 @@ def policy_returns(out_dir: Path, episodes: int | None = None) -> list[dict]:
   """Per agent of the study in `out_dir`: its method, seed, the returns of its deterministic
   and stochastic policies (`episodes` each, default the study's `test_episodes`) and the
   deterministic episodes' `PolicyOutputs` (means over the episodes)."""
-  config = study.resolved(
-    config_from_dict(json.loads((out_dir / CONFIG_FILE).read_text())["study"])
-  )
-  trainer = make_train(config)
-  seeds, specs = config.agent_inputs()
-  carry, _ = engine.load_checkpoint(out_dir, jax.eval_shape(trainer.init, seeds, specs))
+  config, trainer, carry, (seeds, _specs) = study.load_final_agents(out_dir)
   n = config.test_episodes if episodes is None else episodes
 
   @jax.jit

@@ -13,10 +13,12 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import json
 import os
 from pathlib import Path
 from typing import Any
 
+import jax
 import numpy as np
 
 from experiments import engine, results
@@ -27,7 +29,7 @@ from experiments.config import (
   config_from_dict,
   config_to_dict,
 )
-from experiments.train import make_train
+from experiments.train import Trainer, make_train
 
 
 def resolved(config: StudyConfig) -> StudyConfig:
@@ -140,3 +142,15 @@ def run_study(
   if outcome["finished"]:
     outcome["scores"] = np.asarray(outcome["scores"])
   return outcome
+
+
+def load_final_agents(out_dir: str | os.PathLike) -> tuple[StudyConfig, Trainer, Any, Any]:
+  """A study's config, its `Trainer`, its checkpointed carry and its (seeds, specs), read from
+  `out_dir` (config.json and the checkpoint), for the tools that look at its agents
+  (`experiments.leaf_stats`, `experiments.policies`)."""
+  out_dir = Path(out_dir)
+  config = resolved(config_from_dict(json.loads((out_dir / CONFIG_FILE).read_text())["study"]))
+  trainer = make_train(config)
+  seeds, specs = config.agent_inputs()
+  carry, _ = engine.load_checkpoint(out_dir, jax.eval_shape(trainer.init, seeds, specs))
+  return config, trainer, carry, (seeds, specs)
