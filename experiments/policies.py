@@ -9,8 +9,8 @@ final networks from the same starts (the test protocol's: with N equal to the st
 `test_episodes`, the deterministic episodes are scores.csv's; in a chaotic task such as
 HalfCheetah this program's rounding, not the study's, moves their returns a little) and gives
 the medians and ranges of their returns, with what the policy output along the deterministic
-episodes:
-mean |mu|, the share of mu's entries beyond the action bounds (clipped), mean sigma, mean nu_pi.
+episodes: mean |mu|, the share of mu's entries beyond the action bounds (clipped), mean sigma,
+mean nu_pi.
 Needs the study's checkpoint (not kept in the repository's results).
 """
 
