@@ -6,6 +6,7 @@ python -m experiments report DIR
 python -m experiments reproduce --out DIR [--budget-scale 0.1] [--max-steps N]
 python -m experiments merge PART PART ... --out DIR   (parts: disjoint seeds or methods)
 python -m experiments audit DIR [DIR ...]   (the numbers the reports round or do not print)
+python -m experiments claims DIR [DIR ...] [--out F]   (a verdict per claim, one study per task)
 python -m experiments leaf-stats DIR        (per-leaf t-soft statistics, from a checkpoint)
 python -m experiments policies DIR          (final policies, deterministic and stochastic)
 python -m experiments selection run|report ...   (the appendix's CartPole selection study)
@@ -207,6 +208,13 @@ def build_parser() -> argparse.ArgumentParser:
   )
   audit.add_argument("dirs", type=Path, nargs="+", help="studies or folders of studies")
 
+  claims = sub.add_parser(
+    "claims",
+    help="a verdict per claim of the paper's section 4.4, one study per task (Markdown)",
+  )
+  claims.add_argument("dirs", type=Path, nargs="+", help="one finished study per task")
+  claims.add_argument("--out", type=Path, help="the Markdown file to write (default: stdout)")
+
   rep = sub.add_parser("reproduce", help="the paper's study: 4 tasks x 4 methods, task by task")
   rep.add_argument("--out", type=Path, default=Path("runs/reproduce"))
   rep.add_argument("--budget-scale", type=_positive_float, default=1.0,
@@ -284,6 +292,20 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as error:
       print(f"error: {error}", file=sys.stderr)
       return 2
+    return 0
+  if args.command == "claims":
+    from experiments.results.claims import claims
+
+    try:
+      text = claims(args.dirs)
+    except ValueError as error:
+      print(f"error: {error}", file=sys.stderr)
+      return 2
+    if args.out is None:
+      print(text, end="")
+    else:
+      args.out.write_text(text)
+      print(args.out)
     return 0
   if args.command == "compare":
     try:
