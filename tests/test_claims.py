@@ -114,6 +114,10 @@ def test_each_verdict_follows_from_the_numbers_built_for_it(table):
   )
   assert "ant: against soft not larger; against hard not larger" in claim_e
   assert "swingup: against soft not larger; against hard not larger" in claim_e  # equal
+  # Where t-soft catches up, per tenth of the 20 episodes: never on DoublePendulum (1.5x),
+  # always on Ant (at most soft's and hard's in every episode).
+  assert f"- double_pendulum: soft {', '.join(['0%'] * 10)}; hard {', '.join(['0%'] * 10)}" in text
+  assert f"- ant: soft {', '.join(['100%'] * 10)}; hard {', '.join(['100%'] * 10)}" in text
 
 
 def test_the_p_values_are_holm_over_the_claims_family_across_tasks(table):

@@ -331,8 +331,9 @@ def claim_e(studies: list[Study]) -> tuple[list[str], list[str]]:
     "|---|---:|---|---:|---:|---|---:|",
   ]
   verdicts = []
+  windows = []
   for s in studies:
-    cells, words = [], []
+    cells, words, tenths = [], [], []
     for m in ("soft", "hard"):
       if (s.task, m) not in tests:
         cells.append(" | | ")
@@ -340,8 +341,9 @@ def claim_e(studies: list[Study]) -> tuple[list[str], list[str]]:
       ratio = float(per_agent[s.task]["t-soft"].mean() / per_agent[s.task][m].mean())
       p, adjusted = tests[s.task, m]
       cells.append(
-        f"{ratio:.3f} | {format_p(p)} ({format_p(adjusted)}) | {_catching_up(s.rows, m):.1%}"
+        f"{ratio:.3f} | {format_p(p)} ({format_p(adjusted)}) | {catching_up(s.rows, m).mean():.1%}"
       )
+      tenths.append(f"{m} " + ", ".join(f"{x:.0%}" for x in _tenths(catching_up(s.rows, m))))
       words.append(
         f"against {m} "
         + (
@@ -355,16 +357,30 @@ def claim_e(studies: list[Study]) -> tuple[list[str], list[str]]:
     if words:
       lines.append(f"| {s.task} | {' | '.join(cells)} |")
       verdicts.append(f"{s.task}: " + "; ".join(words))
+      windows.append(f"- {s.task}: " + "; ".join(tenths))
+  if windows:
+    lines += [
+      "",
+      "Where t-soft catches up: the share of episodes in which its seed-mean divergence is at"
+      " most the method's, per tenth of the episodes (first to last):",
+      "",
+      *windows,
+    ]
   return lines, verdicts
 
 
-def _catching_up(rows: list[dict], method: str) -> float:
-  """The share of episodes in which t-soft's seed-mean divergence is at most `method`'s
-  (over the episodes every agent of both logged): where t-soft "catches up"."""
+def catching_up(rows: list[dict], method: str) -> np.ndarray:
+  """Per episode (over those every agent of t-soft and `method` logged): whether t-soft's
+  seed-mean divergence is at most `method`'s, where t-soft "catches up" (the paper's §4.4)."""
   curves = per_seed_curves(rows, "divergence")
   length = min(len(c) for m in ("t-soft", method) for c in curves[m])
   mean = {m: np.mean([c[:length] for c in curves[m]], axis=0) for m in ("t-soft", method)}
-  return float(np.mean(mean["t-soft"] <= mean[method]))
+  return mean["t-soft"] <= mean[method]
+
+
+def _tenths(flags: np.ndarray) -> list[float]:
+  """The mean of `flags` over each tenth of its length (fewer parts for under 10 values)."""
+  return [float(part.mean()) for part in np.array_split(flags, min(10, len(flags)))]
 
 
 CLAIMS = (
