@@ -46,7 +46,8 @@ RULES = (
   "(b) DoublePendulum: *holds* where soft has fewer agents at the optimum in the test than"
   " hard and than t-soft, significantly both; *direction* where fewer than both, not"
   " significantly; *does not hold* otherwise. Ant: the same for hard's drop from the peak of"
-  " its learning curve against soft's and t-soft's (larger, significantly).",
+  " its learning curve against soft's and t-soft's (larger, significantly). The two halves"
+  " are two claims: a family of two tests each.",
   "(c) per task: *best* where t-soft has the highest mean test score (*significantly best*"
   " where significantly above every other method); *tied* where a method's mean is higher,"
   " none significantly; *worse* where one is significantly higher. The CI part holds where"
@@ -150,7 +151,9 @@ def claim_a(studies: list[Study]) -> tuple[list[str], list[str]]:
         f"{m} {format_p(tests[s.task, m][0])} ({format_p(tests[s.task, m][1])})" for m in others
       )
       + f" | {wins['none']} / "
-      + ", ".join(f"{wins[m]} (Fisher {format_p(f)})" for m, f in zip(others, fisher, strict=True))
+      + ", ".join(
+        f"{m} {wins[m]} (Fisher {format_p(f)})" for m, f in zip(others, fisher, strict=True)
+      )
       + f" | {_ci(finals['none'])} / "
       + ", ".join(f"{m} {_ci(finals[m])}" for m in others)
       + " |"
