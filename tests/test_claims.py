@@ -98,7 +98,7 @@ def test_each_verdict_follows_from_the_numbers_built_for_it(table):
   _, _, text = table
   found = verdicts(text)
   claim_a, claim_b, claim_c, claim_d, claim_e = found.values()
-  assert claim_a == "swingup: tendency; double_pendulum: holds; ant: does not hold"
+  assert claim_a == "swingup: lowest, not significantly; double_pendulum: holds; ant: does not hold"
   assert claim_b == "double_pendulum, soft at the optimum: holds; ant, hard's late drop: holds"
   assert claim_c == (
     "swingup: tied, not the narrowest CI (none's); double_pendulum: significantly best, the"

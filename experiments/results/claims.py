@@ -41,13 +41,13 @@ RULES = (
   " every task of the table (its family); Welch's t-test for means, Fisher's exact test for"
   " counts.",
   "(a) per task: *holds* where `none` has the lowest mean test score and is significantly"
-  " below every other method; *tendency* where it is lowest, not significantly below all;"
-  " *does not hold* where another method's mean is lower.",
+  " below every other method; *lowest, not significantly* where it is lowest, not"
+  " significantly below all; *does not hold* where another method's mean is lower.",
   "(b) DoublePendulum: *holds* where soft has fewer agents at the optimum in the test than"
-  " hard and than t-soft, significantly both; *direction* where fewer than both, not"
-  " significantly; *does not hold* otherwise. Ant: the same for hard's drop from the peak of"
-  " its learning curve against soft's and t-soft's (larger, significantly). The two halves"
-  " are two claims: a family of two tests each.",
+  " hard and than t-soft, significantly both; *direction, not significant* where fewer than"
+  " both, not significantly; *does not hold* otherwise. Ant: the same for hard's drop from"
+  " the peak of its learning curve against soft's and t-soft's (larger, significantly). The"
+  " two halves are two claims: a family of two tests each.",
   "(c) per task: *best* where t-soft has the highest mean test score (*significantly best*"
   " where significantly above every other method); *tied* where a method's mean is higher,"
   " none significantly; *worse* where one is significantly higher. The CI part holds where"
@@ -162,7 +162,13 @@ def claim_a(studies: list[Study]) -> tuple[list[str], list[str]]:
     significant = all(tests[s.task, m][1] < ALPHA and means[m] > means["none"] for m in others)
     verdicts.append(
       f"{s.task}: "
-      + ("holds" if lowest and significant else "tendency" if lowest else "does not hold")
+      + (
+        "holds"
+        if lowest and significant
+        else "lowest, not significantly"
+        if lowest
+        else "does not hold"
+      )
     )
   return lines, verdicts
 
@@ -203,7 +209,13 @@ def claim_b(studies: list[Study]) -> tuple[list[str], list[str]]:
     fewer = hits["soft"] < hits["hard"] and hits["soft"] < hits["t-soft"]
     verdicts.append(
       f"{s.task}, soft at the optimum: "
-      + ("holds" if fewer and max(adjusted) < ALPHA else "direction" if fewer else "does not hold")
+      + (
+        "holds"
+        if fewer and max(adjusted) < ALPHA
+        else "direction, not significant"
+        if fewer
+        else "does not hold"
+      )
     )
   for s in studies:
     if s.task != "ant" or not {"soft", "hard", "t-soft"} <= set(s.scores):
@@ -224,7 +236,11 @@ def claim_b(studies: list[Study]) -> tuple[list[str], list[str]]:
     verdicts.append(
       f"{s.task}, hard's late drop: "
       + (
-        "holds" if larger and max(adjusted) < ALPHA else "direction" if larger else "does not hold"
+        "holds"
+        if larger and max(adjusted) < ALPHA
+        else "direction, not significant"
+        if larger
+        else "does not hold"
       )
     )
   return lines, verdicts
