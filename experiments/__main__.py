@@ -320,8 +320,16 @@ def main(argv: list[str] | None = None) -> int:
         written = results.write_figures(args.dir)
       else:
         written = [results.write_report(args.dir)]
-    elif args.dir.is_dir() and results.study_dirs(args.dir):
+    elif args.dir.is_dir():
       # A folder of studies (reproduce's): Figs. 4-7, and with report the combined summary.
+      try:
+        studies = results.study_dirs(args.dir)
+      except ValueError as error:  # a studies.txt that names no study
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+      if not studies:
+        print(f"error: {args.dir} holds no finished study (no scores.csv)", file=sys.stderr)
+        return 2
       written = results.write_collection_figures(args.dir) if results.task_dirs(args.dir) else []
       if args.command == "report":
         written.insert(0, results.write_collection_report(args.dir))

@@ -519,6 +519,9 @@ CHECKPOINT_FILE = "checkpoint.msgpack"
 EPISODES_FILE = "episodes.csv"
 SCORES_FILE = "scores.csv"
 SUMMARY_FILE = "summary.md"
+# A folder of studies that lists its studies (paths relative to it, one a line): the folder's
+# reports join exactly these, e.g. a sibling folder's study beside its own.
+STUDIES_FILE = "studies.txt"
 FIGURE_FILES = ("learning_curves.png", "scores.png", "tau.png", "divergence.png")
 
 

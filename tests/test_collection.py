@@ -204,3 +204,26 @@ def test_compare_draws_two_folders_side_by_side_on_the_tasks_they_share(tmp_path
   argv[2] = str(tmp_path / "c")
   assert cli.main([*argv, "--labels", "a", "c"]) == 2
   assert "share no study" in capsys.readouterr().err
+
+
+def test_a_studies_txt_names_the_folders_studies_a_sibling_folders_included(tmp_path, capsys):
+  folder, sibling = tmp_path / "final", tmp_path / "older"
+  fake_study(sibling / "swingup", "swingup")
+  fake_study(folder / "ant", "ant")
+  fake_study(folder / "ant_none", "ant", {"none": [0.0, 1.0, 2.0]})  # a part: not listed
+  (folder / "studies.txt").write_text("# the paper's budgets\nant\n\n../older/swingup  # 150 eps\n")
+  assert [p.name for p in results.study_dirs(folder)] == ["swingup", "ant"]
+  assert results.study_dirs(folder)[0] == sibling / "swingup"  # normalised, not final/../
+  assert cli.main(["report", str(folder)]) == 0
+  text = (folder / "summary.md").read_text()
+  assert "The studies, as studies.txt lists them: swingup `../older/swingup`, ant `ant`." in text
+  assert "## ant_none" not in text and "over all 4 comparisons" in text
+  assert (folder / "fig5_scores.png").exists()
+  # A line that names no study, and two studies of one name, are refused with the line.
+  (folder / "studies.txt").write_text("ant\n../older/nothing\n")
+  assert cli.main(["report", str(folder)]) == 2
+  assert "studies.txt, line 2: ../older/nothing is no finished study" in capsys.readouterr().err
+  fake_study(sibling / "ant", "ant")
+  (folder / "studies.txt").write_text("ant\n../older/ant\n")
+  assert cli.main(["plot", str(folder)]) == 2
+  assert "lists two studies named ant" in capsys.readouterr().err

@@ -8,12 +8,15 @@ config.json   the study, its agents, the git commit, the package versions and (s
 PROVENANCE.md (optional, written by hand) corrections to the files beside it: where a
               config.json is wrong or silent (a stale version, the machine), its bullet
               points say so, and the reports print them under the code line
+studies.txt   (optional, a folder of studies; written by hand) the studies its reports join,
+              one path a line relative to the folder, in place of its own subfolders
 """
 
 from __future__ import annotations
 
 import csv
 import json
+import os
 from collections import defaultdict
 from pathlib import Path
 
@@ -25,6 +28,7 @@ from experiments.config import (
   EPISODES_FILE,
   LOG_FIELDS,
   SCORES_FILE,
+  STUDIES_FILE,
   TASKS,
   MethodSpec,
   StudyConfig,
@@ -149,10 +153,41 @@ def per_seed_curves(rows: list[dict], column: str) -> dict[str, list[np.ndarray]
 
 
 def study_dirs(root: Path) -> list[Path]:
-  """The finished studies (subfolders with a scores.csv) of `root`, the paper's tasks first."""
-  found = [p for p in Path(root).iterdir() if (p / SCORES_FILE).exists()]
+  """The finished studies of the folder `root`, the paper's tasks first: those its
+  studies.txt lists (`listed_studies`) where it has one, else its subfolders with a
+  scores.csv."""
+  root = Path(root)
+  if (root / STUDIES_FILE).exists():
+    found = listed_studies(root)
+  else:
+    found = [p for p in root.iterdir() if (p / SCORES_FILE).exists()]
   order = {task: i for i, task in enumerate(TASKS)}
   return sorted(found, key=lambda p: (order.get(p.name, len(order)), p.name))
+
+
+def listed_studies(root: Path) -> list[Path]:
+  """The studies `root`/studies.txt names: one path a line, relative to `root` (a sibling
+  folder's study as `../other/ant`); blank lines and lines from '#' on are skipped.
+
+  Raises:
+    ValueError: a line that names no finished study (a folder with a scores.csv), or two
+      studies of the same folder name (the reports head each study with its name).
+  """
+  root = Path(root)
+  found = []
+  for number, line in enumerate((root / STUDIES_FILE).read_text().splitlines(), 1):
+    entry = line.partition("#")[0].strip()
+    if not entry:
+      continue
+    path = Path(os.path.normpath(root / entry))
+    if not (path / SCORES_FILE).exists():
+      raise ValueError(f"{root / STUDIES_FILE}, line {number}: {entry} is no finished study")
+    found.append(path)
+  names = [p.name for p in found]
+  twice = sorted({n for n in names if names.count(n) > 1})
+  if twice:
+    raise ValueError(f"{root / STUDIES_FILE} lists two studies named {', '.join(twice)}")
+  return found
 
 
 def task_dirs(root: Path) -> list[Path]:

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import os
 from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
 
-from experiments.config import EPISODES_FILE, SUMMARY_FILE, TASK_TABLE
+from experiments.config import EPISODES_FILE, STUDIES_FILE, SUMMARY_FILE, TASK_TABLE
 from experiments.results.files import (
   method_specs,
   per_seed_curves,
@@ -139,6 +140,9 @@ def write_collection_report(root: Path, reference: str = "t-soft") -> Path:
     f"{reference} in this folder. Successes: agents whose score reaches the task's threshold",
     "(`experiments.config.TASK_TABLE`, with its reason).",
   ]
+  if (root / STUDIES_FILE).exists():
+    listed = ", ".join(f"{p.name} `{os.path.relpath(p, root)}`" for p, *_ in studies)
+    lines += [f"The studies, as {STUDIES_FILE} lists them: {listed}.", ""]
   corrections = read_corrections(root)
   if corrections:
     lines += [f"- Correction (PROVENANCE.md): {c}" for c in corrections] + [""]
