@@ -212,7 +212,9 @@ def build_parser() -> argparse.ArgumentParser:
     "claims",
     help="a verdict per claim of the paper's section 4.4, one study per task (Markdown)",
   )
-  claims.add_argument("dirs", type=Path, nargs="+", help="one finished study per task")
+  claims.add_argument(
+    "dirs", type=Path, nargs="+", help="one finished study per task, or folders of studies"
+  )
   claims.add_argument("--out", type=Path, help="the Markdown file to write (default: stdout)")
 
   rep = sub.add_parser("reproduce", help="the paper's study: 4 tasks x 4 methods, task by task")

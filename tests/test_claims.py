@@ -150,7 +150,10 @@ def test_the_cli_writes_the_table_and_refuses_two_studies_of_one_task(table, tmp
   assert cli.main(["claims", str(folders[0]), str(folders[0])]) == 2
   assert "one study per task" in capsys.readouterr().err
   assert cli.main(["claims", str(root / "nothing")]) == 2
-  assert "is not a finished study" in capsys.readouterr().err
+  assert "is not a folder" in capsys.readouterr().err
+  # A folder of studies gives the same table as its studies named one by one.
+  (root / "studies.txt").write_text("swingup\ndouble_pendulum\nant\n")
+  assert claims([root]) == text
 
 
 def test_a_task_without_none_says_so(tmp_path):

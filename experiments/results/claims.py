@@ -2,6 +2,7 @@
 
     python -m experiments claims results/2026-12-16/swingup \\
         results/2026-12-19/paper_budgets/double_pendulum ... --out claims.md
+    python -m experiments claims FOLDER   # a folder of studies (its studies.txt, or subfolders)
 
 Every number comes from the studies' scores.csv and episodes.csv, and every verdict from the
 numbers beside it by the rules below (`RULES`, printed with the table), so the table can be
@@ -26,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from experiments.config import EPISODES_FILE, SCORES_FILE, TASK_TABLE
+from experiments.results.audit import studies_under
 from experiments.results.files import method_specs, per_seed_curves, read_corrections, read_csv
 from experiments.results.report import late_learning
 from experiments.results.stats import holm, mean_ci, scores_by_method, welch_p_value
@@ -412,8 +414,13 @@ CLAIMS = (
 
 
 def claims(folders: list[Path]) -> str:
-  """The claims table and the numbers behind each verdict, as Markdown."""
-  studies = [Study.read(f) for f in folders]
+  """The claims table and the numbers behind each verdict, as Markdown.
+
+  Args:
+    folders: studies, or folders of studies (`experiments.results.files.study_dirs`: their
+      subfolders, or what their studies.txt lists), one study per task in all.
+  """
+  studies = [Study.read(f) for f in studies_under(folders)]
   tasks = [s.task for s in studies]
   if len(set(tasks)) != len(tasks):
     raise ValueError(f"one study per task: got the tasks {tasks}")
