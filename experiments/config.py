@@ -519,6 +519,9 @@ CHECKPOINT_FILE = "checkpoint.msgpack"
 EPISODES_FILE = "episodes.csv"
 SCORES_FILE = "scores.csv"
 SUMMARY_FILE = "summary.md"
+# Written from a study's checkpoint by `leaf-stats` and `policies` (a merge copies them).
+LEAF_STATS_FILE = "leaf_stats.md"
+POLICIES_FILE = "policies.md"
 # A folder of studies that lists its studies (paths relative to it, one a line): the folder's
 # reports join exactly these, e.g. a sibling folder's study beside its own.
 STUDIES_FILE = "studies.txt"

@@ -25,7 +25,7 @@ if __name__ == "__main__":  # the old entry point: one line naming the command
   sys.exit("python -m experiments.leaf_stats is now: python -m experiments leaf-stats DIR")
 
 from experiments import results, study
-from experiments.config import CHECKPOINT_FILE
+from experiments.config import CHECKPOINT_FILE, LEAF_STATS_FILE
 
 
 def leaf_table(out_dir: Path) -> str:
@@ -113,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
   if not (args.dir / CHECKPOINT_FILE).exists():
     print(f"error: {args.dir} holds no checkpoint", file=sys.stderr)
     return 2
-  out = args.out or args.dir / "leaf_stats.md"
+  out = args.out or args.dir / LEAF_STATS_FILE
   out.write_text(leaf_table(args.dir))
   print(out)
   return 0

@@ -24,7 +24,7 @@ import jax
 import numpy as np
 
 from experiments import study
-from experiments.config import CHECKPOINT_FILE
+from experiments.config import CHECKPOINT_FILE, POLICIES_FILE
 from experiments.train import test_rollouts
 
 # The stochastic episodes' action noise: its own stream, apart from the starts' and learning's.
@@ -101,7 +101,7 @@ def main(argv: list[str] | None = None) -> int:
   if not (args.dir / CHECKPOINT_FILE).exists():
     print(f"error: {args.dir} holds no checkpoint", file=sys.stderr)
     return 2
-  out = args.out or args.dir / "policies.md"
+  out = args.out or args.dir / POLICIES_FILE
   out.write_text(policy_table(args.dir, args.episodes))
   print(out)
   return 0

@@ -97,6 +97,7 @@ def test_parts_on_disjoint_methods_merge_and_carry_their_corrections(tmp_path):
   _with_study(tmp_path / "none", target_rule="paper")
   (tmp_path / "none" / "PROVENANCE.md").write_text("- Ran later, on another machine.\n")
   (tmp_path / "none" / "leaf_stats.md").write_text("stats")
+  (tmp_path / "first" / "policies.md").write_text("policies")
   merged = tmp_path / "merged"
   parts = [str(tmp_path / name) for name in ("second", "none", "first")]
   assert cli.main(["merge", *parts, "--out", str(merged)]) == 0
@@ -120,6 +121,7 @@ def test_parts_on_disjoint_methods_merge_and_carry_their_corrections(tmp_path):
     "none: seeds 0-2 (none): Ran later, on another machine."
   ]
   assert (merged / "leaf_stats_none_seeds_0-2.md").read_text() == "stats"
+  assert (merged / "policies_hard_t-soft_seeds_0-1.md").read_text() == "policies"
   summary = (merged / "summary.md").read_text()
   assert "Code, by part: none: seeds 0-2 commit" in summary
   assert "Correction (PROVENANCE.md): none: seeds 0-2 (none): Ran later" in summary

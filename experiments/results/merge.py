@@ -23,6 +23,8 @@ from experiments.config import (
   CONFIG_FILE,
   CORRECTIONS_FILE,
   EPISODES_FILE,
+  LEAF_STATS_FILE,
+  POLICIES_FILE,
   SCORES_FILE,
   config_from_dict,
   config_to_dict,
@@ -31,7 +33,8 @@ from experiments.results.figures import write_figures
 from experiments.results.files import read_corrections
 from experiments.results.report import write_report
 
-LEAF_STATS_FILE = "leaf_stats.md"
+# What a part's checkpoint gave (the merge reads no checkpoint): copied per part.
+CHECKPOINT_NOTES = (LEAF_STATS_FILE, POLICIES_FILE)
 _GRID_KEYS = ("methods", "seeds", "first_seed")
 
 
@@ -77,11 +80,11 @@ def merge_studies(parts: list[Path], out_dir: Path) -> list[Path]:
   The parts must be the same study (task, budgets, networks, agent, optimizer, protocol)
   on disjoint sets of agents, and together run every method on every seed of one
   contiguous range: parts on disjoint seed ranges with the same methods, parts on the same
-  seeds with disjoint methods, or a mix. Each part's `leaf_stats.md`, where it has one, is
-  copied as `leaf_stats_LABEL.md` (LABEL: the part's seeds, and its methods where they are
-  not all of the study's; the statistics need a part's checkpoint, which the merge does not
-  read), and the bullets of its PROVENANCE.md go into the merged folder's, labelled with
-  the part.
+  seeds with disjoint methods, or a mix. Each part's `leaf_stats.md` and `policies.md`, where
+  it has them, are copied as `leaf_stats_LABEL.md` and `policies_LABEL.md` (LABEL: the
+  part's seeds, and its methods where they are not all of the study's; both need a part's
+  checkpoint, which the merge does not read), and the bullets of its PROVENANCE.md go into
+  the merged folder's, labelled with the part.
 
   Raises:
     ValueError: fewer than two parts, a part that is not a finished study, parts of
@@ -168,9 +171,9 @@ def merge_studies(parts: list[Path], out_dir: Path) -> list[Path]:
     }
     records.append(record)
     corrections += [f"{label} ({part.name}): {c}" for c in read_corrections(part)]
-    if (part / LEAF_STATS_FILE).exists():
-      target = out_dir / f"leaf_stats_{re.sub(r'[^A-Za-z0-9.-]+', '_', label)}.md"
-      shutil.copyfile(part / LEAF_STATS_FILE, target)
+    for name in (n for n in CHECKPOINT_NOTES if (part / n).exists()):
+      stem = Path(name).stem
+      shutil.copyfile(part / name, out_dir / f"{stem}_{re.sub(r'[^A-Za-z0-9.-]+', '_', label)}.md")
   payload = {
     "study": merged,
     "agents": [{"method": m, "seed": s} for m in methods for s in range(start, end)],
