@@ -107,18 +107,32 @@ def _welch_family(pairs: list[tuple[str, str, np.ndarray, np.ndarray]]) -> dict:
   return {(k, o): (p, h) for (k, o, *_), p, h in zip(pairs, raw, holm(raw), strict=True)}
 
 
+def _against_the_others(studies: list[Study], method: str) -> dict:
+  """(task, other) -> (p, Holm-adjusted p): Welch's test of `method`'s test scores against
+  every other method's, on every task that ran it; one Holm family."""
+  return _welch_family(
+    [
+      (s.task, m, s.scores[method], s.scores[m])
+      for s in studies
+      if method in s.scores
+      for m in s.scores
+      if m != method
+    ]
+  )
+
+
+def _p_cell(tests: dict, task: str, others: list[str]) -> str:
+  """'method p (Holm p)' for each of `others`, from `_against_the_others`'s tests."""
+  return "; ".join(
+    f"{m} {format_p(tests[task, m][0])} ({format_p(tests[task, m][1])})" for m in others
+  )
+
+
 def claim_a(studies: list[Study]) -> tuple[list[str], list[str]]:
   """`none` against every other method, per task: (the detail lines, a verdict per task)."""
   from scipy import stats
 
-  pairs = [
-    (s.task, m, s.scores["none"], s.scores[m])
-    for s in studies
-    if "none" in s.scores
-    for m in s.scores
-    if m != "none"
-  ]
-  tests = _welch_family(pairs)
+  tests = _against_the_others(studies, "none")
   lines = [
     "| task | none | the others (mean ± 95% CI) | none's rank | p (Holm) against each |"
     " successes: none / the others | final learning return: none / the others |",
@@ -149,9 +163,7 @@ def claim_a(studies: list[Study]) -> tuple[list[str], list[str]]:
       f"| {s.task} | {_ci(s.scores['none'])} | "
       + "; ".join(f"{m} {_ci(s.scores[m])}" for m in others)
       + f" | {rank} of {len(means)} | "
-      + "; ".join(
-        f"{m} {format_p(tests[s.task, m][0])} ({format_p(tests[s.task, m][1])})" for m in others
-      )
+      + _p_cell(tests, s.task, others)
       + f" | {wins['none']} / "
       + ", ".join(
         f"{m} {wins[m]} (Fisher {format_p(f)})" for m, f in zip(others, fisher, strict=True)
@@ -250,14 +262,7 @@ def claim_b(studies: list[Study]) -> tuple[list[str], list[str]]:
 
 def claim_c(studies: list[Study]) -> tuple[list[str], list[str]]:
   """t-soft's test score against every other method's, and its CI, per task."""
-  pairs = [
-    (s.task, m, s.scores["t-soft"], s.scores[m])
-    for s in studies
-    if "t-soft" in s.scores
-    for m in s.scores
-    if m != "t-soft"
-  ]
-  tests = _welch_family(pairs)
+  tests = _against_the_others(studies, "t-soft")
   lines = [
     "| task | t-soft (mean ± 95% CI) | t-soft's rank by mean | p (Holm) against each |"
     " narrowest CI | narrowest of the methods with a target |",
@@ -274,9 +279,7 @@ def claim_c(studies: list[Study]) -> tuple[list[str], list[str]]:
     narrowest_target = min(targets, key=halves.get)
     lines.append(
       f"| {s.task} | {_ci(s.scores['t-soft'])} | {rank} of {len(means)} | "
-      + "; ".join(
-        f"{m} {format_p(tests[s.task, m][0])} ({format_p(tests[s.task, m][1])})" for m in others
-      )
+      + _p_cell(tests, s.task, others)
       + f" | {narrowest} (±{halves[narrowest]:,.0f})"
       + f" | {narrowest_target} (±{halves[narrowest_target]:,.0f}) |"
     )
