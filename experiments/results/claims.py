@@ -50,8 +50,9 @@ RULES = (
   " both, not significantly; *does not hold* otherwise. Ant: the same for hard's drop from"
   " the peak of its learning curve against soft's and t-soft's (larger, significantly). The"
   " two halves are two claims: a family of two tests each.",
-  "(c) per task: *best* where t-soft has the highest mean test score (*significantly best*"
-  " where significantly above every other method); *tied* where a method's mean is higher,"
+  "(c) per task: *significantly best* where t-soft's mean test score is significantly above"
+  " every other method's; *highest mean, not significantly* where it is the highest but not"
+  " significantly above all; *tied* where a method's mean is higher,"
   " none significantly; *worse* where one is significantly higher. The CI part holds where"
   " t-soft's 95% CI is the narrowest of all methods' (`none`'s can be narrower where it"
   " fails alike on every seed: the table says so).",
@@ -286,7 +287,11 @@ def claim_c(studies: list[Study]) -> tuple[list[str], list[str]]:
     above = [m for m in others if means[m] > means["t-soft"] and tests[s.task, m][1] < ALPHA]
     below = all(means[m] < means["t-soft"] and tests[s.task, m][1] < ALPHA for m in others)
     word = (
-      "worse" if above else ("significantly best" if below else "best") if rank == 1 else "tied"
+      "worse"
+      if above
+      else ("significantly best" if below else "highest mean, not significantly")
+      if rank == 1
+      else "tied"
     )
     ci = (
       "the narrowest CI"
