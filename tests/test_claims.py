@@ -159,6 +159,8 @@ def test_the_cli_writes_the_table_and_refuses_two_studies_of_one_task(table, tmp
 def test_a_task_without_none_says_so(tmp_path):
   write_study(tmp_path / "ant", "ant", {"hard": spread(1), "soft": spread(2), "t-soft": spread(3)})
   text = claims([tmp_path / "ant"])
-  assert (
-    verdicts(text)["(a) Without a target network (`none`) learning often fails"] == "ant: not run"
-  )
+  found = verdicts(text)
+  assert found["(a) Without a target network (`none`) learning often fails"] == "ant: not run"
+  # t-soft's mean is the highest, one point above soft's with a spread of 3: not significant.
+  claim_c = found["(c) t-soft: the best test score, with a remarkably smaller variance"]
+  assert claim_c.startswith("ant: highest mean, not significantly, ")
