@@ -341,10 +341,10 @@ def claim_d(studies: list[Study]) -> tuple[list[str], list[str]]:
 
 def claim_e(studies: list[Study]) -> tuple[list[str], list[str]]:
   """t-soft's mean divergence over its agents against soft's and hard's, per task."""
+  curves = {s.task: per_seed_curves(s.rows, "divergence") for s in studies}
   per_agent = {
-    s.task: {m: np.array([c.mean() for c in cs if len(c)]) for m, cs in curves.items()}
-    for s in studies
-    for curves in [per_seed_curves(s.rows, "divergence")]
+    task: {m: np.array([c.mean() for c in cs if len(c)]) for m, cs in by_method.items()}
+    for task, by_method in curves.items()
   }
   pairs = [
     (s.task, m, per_agent[s.task]["t-soft"], per_agent[s.task][m])
@@ -369,10 +369,9 @@ def claim_e(studies: list[Study]) -> tuple[list[str], list[str]]:
         continue
       ratio = float(per_agent[s.task]["t-soft"].mean() / per_agent[s.task][m].mean())
       p, adjusted = tests[s.task, m]
-      cells.append(
-        f"{ratio:.3f} | {format_p(p)} ({format_p(adjusted)}) | {catching_up(s.rows, m).mean():.1%}"
-      )
-      tenths.append(f"{m} " + ", ".join(f"{x:.0%}" for x in _tenths(catching_up(s.rows, m))))
+      caught = catching_up(curves[s.task], m)
+      cells.append(f"{ratio:.3f} | {format_p(p)} ({format_p(adjusted)}) | {caught.mean():.1%}")
+      tenths.append(f"{m} " + ", ".join(f"{x:.0%}" for x in _tenths(caught)))
       words.append(
         f"against {m} "
         + (
@@ -398,10 +397,10 @@ def claim_e(studies: list[Study]) -> tuple[list[str], list[str]]:
   return lines, verdicts
 
 
-def catching_up(rows: list[dict], method: str) -> np.ndarray:
+def catching_up(curves: dict[str, list[np.ndarray]], method: str) -> np.ndarray:
   """Per episode (over those every agent of t-soft and `method` logged): whether t-soft's
-  seed-mean divergence is at most `method`'s, where t-soft "catches up" (the paper's §4.4)."""
-  curves = per_seed_curves(rows, "divergence")
+  seed-mean divergence is at most `method`'s, where t-soft "catches up" (the paper's §4.4).
+  `curves`: per method, each agent's divergence per episode (`per_seed_curves`)."""
   length = min(len(c) for m in ("t-soft", method) for c in curves[m])
   mean = {m: np.mean([c[:length] for c in curves[m]], axis=0) for m in ("t-soft", method)}
   return mean["t-soft"] <= mean[method]
