@@ -1,6 +1,8 @@
 """The claims table: each verdict follows from numbers built to give it, and its p-values
 are Holm's over the claim's family across tasks."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from scipy import stats
@@ -11,6 +13,9 @@ from experiments.results.claims import claims, format_p
 from experiments.results.stats import holm
 from tests import fake_studies
 
+REPO = Path(__file__).resolve().parents[1]
+# The reproduction's claims table (docs/reproduction.md, "Verdicts"), written by `claims`.
+PAPER_BUDGETS = Path("results/2026-12-19/paper_budgets")
 EPISODES = 20  # a moving average of 1 episode (1/20 of the episodes)
 SEEDS = 10
 # DoublePendulum's hard: 6 of 10 agents at the optimum (9,000), a tight spread about it.
@@ -164,3 +169,11 @@ def test_a_task_without_none_says_so(tmp_path):
   # t-soft's mean is the highest, one point above soft's with a spread of 3: not significant.
   claim_c = found["(c) t-soft: the best test score, with a remarkably smaller variance"]
   assert claim_c.startswith("ant: highest mean, not significantly, ")
+
+
+def test_the_committed_claims_table_is_what_claims_writes_from_the_committed_studies(monkeypatch):
+  # The docs quote this file: it must be the command's output on the committed studies, not
+  # a hand-edited table. Rewrite it with `python -m experiments claims PAPER_BUDGETS --out
+  # PAPER_BUDGETS/claims.md` from the repository root.
+  monkeypatch.chdir(REPO)
+  assert claims([PAPER_BUDGETS]) == (PAPER_BUDGETS / "claims.md").read_text()
