@@ -177,3 +177,14 @@ def test_the_committed_claims_table_is_what_claims_writes_from_the_committed_stu
   # PAPER_BUDGETS/claims.md` from the repository root.
   monkeypatch.chdir(REPO)
   assert claims([PAPER_BUDGETS]) == (PAPER_BUDGETS / "claims.md").read_text()
+
+
+def test_the_docs_verdicts_table_has_the_committed_claims_rows_word_for_word():
+  rows = [
+    line
+    for line in (REPO / PAPER_BUDGETS / "claims.md").read_text().splitlines()
+    if line.startswith("| (")
+  ]
+  docs = (REPO / "docs" / "reproduction.md").read_text().splitlines()
+  assert len(rows) == 5
+  assert [row for row in rows if row not in docs] == []
