@@ -9,6 +9,7 @@ from scipy import stats
 
 from experiments import __main__ as cli
 from experiments.config import LOG_FIELDS
+from experiments.results import curve_ranks
 from experiments.results.claims import claims, format_p
 from experiments.results.stats import holm
 from tests import fake_studies
@@ -188,3 +189,25 @@ def test_the_docs_verdicts_table_has_the_committed_claims_rows_word_for_word():
   docs = (REPO / "docs" / "reproduction.md").read_text().splitlines()
   assert len(rows) == 5
   assert [row for row in rows if row not in docs] == []
+
+
+def test_curve_ranks_find_the_lowest_curve_episode_by_episode_after_smoothing(capsys, tmp_path):
+  # 40 episodes (a moving average of 2): `none` flat at 0; hard climbs through it near episode
+  # 20 (below before, above after; no ties); soft flat at 5, the highest until hard passes it.
+  def returns(method, seed, episode):
+    return {"none": 0.0, "hard": episode - 20.25 + seed % 2, "soft": 5.0}[method]
+
+  rows = [
+    {"method": m, "seed": s, "episode": e, "return": returns(m, s, e)}
+    for m in ("none", "hard", "soft")
+    for s in range(2)
+    for e in range(40)
+  ]
+  means, first = curve_ranks.smoothed_means(rows)
+  assert first == 1 and {len(c) for c in means.values()} == {39}
+  np.testing.assert_allclose(means["hard"], np.arange(39) - 19.25)  # episode e = index + 1
+  shares = curve_ranks.rank_shares(means)
+  # hard's smoothed curve is below 0 for its first 20 values and above 5 for its last 14.
+  assert shares["hard"] == pytest.approx((20 / 39, 14 / 39))
+  assert shares["none"] == pytest.approx((19 / 39, 0.0))
+  assert shares["soft"] == pytest.approx((0.0, 25 / 39))
