@@ -50,11 +50,11 @@ def main(study: Path) -> None:
   print(f"smoothed seed-mean return at the end of each tenth, episodes {ends}:")
   for method, curve in means.items():
     print(f"  {method}: {[round(float(curve[t[-1]])) for t in tenths]}")
+  per_tenth = [rank_shares({m: c[t] for m, c in means.items()}) for t in tenths]
   for method, (low, high) in rank_shares(means).items():
-    per_tenth = [rank_shares({m: c[t] for m, c in means.items()})[method][0] for t in tenths]
     print(
       f"{method}: lowest in {low:.0%} of episodes, highest in {high:.0%};"
-      f" lowest per tenth {', '.join(f'{s:.0%}' for s in per_tenth)}"
+      f" lowest per tenth {', '.join(f'{shares[method][0]:.0%}' for shares in per_tenth)}"
     )
 
 
