@@ -17,6 +17,7 @@ to the online critic (`critic_jumps`).
   python -m experiments offpolicy merge PART... --out DIR   # seed parts (--first-seed)
   python -m experiments offpolicy jumps --agent sac --task pendulum --steps 20000 \\
       --outlier sign --out DIR                  # what outliers do to the online critic
+  python -m experiments offpolicy levels --task halfcheetah --out DIR  # a probe's floor
   python -m experiments offpolicy report DIR    # DIR/offpolicy.md and figures, all subfolders
 """
 
@@ -25,6 +26,7 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import datetime
 import functools
 import itertools
 import json
@@ -564,6 +566,70 @@ def merge_parts(parts: list[Path], out_dir: Path) -> Path:
   return out_dir / EVALS_FILE
 
 
+# --- the levels a budget probe must clear ------------------------------------------------
+
+LEVELS_FILE = "levels.json"
+LEVEL_POLICIES = {
+  "random": "uniform random actions",
+  "zero": "the zero action every step (standing still; continuous actions only)",
+}
+
+
+def reference_levels(task: str, episodes: int = 16, seed: int = 0) -> dict:
+  """The returns a budget probe's learning is measured against (issue: soft's mean return
+  must clearly leave the random and standing-still levels): `LEVEL_POLICIES` on the clean
+  task, over `episodes` episodes of at most the task's length, with rejax's `evaluate` (what
+  the studies' evaluations run). Per policy: the mean return, its 95% CI half-width, the
+  lowest and highest episode return and the mean episode length."""
+  from rejax.compat import create
+  from rejax.evaluate import evaluate
+
+  from experiments.results.stats import mean_ci
+
+  if int(episodes) != episodes or episodes < 2:
+    raise ValueError(f"episodes must be an integer >= 2, got {episodes!r}")
+  env_name, backend, _, discrete = task_spec(task, replay=True).replay
+  env, params = create(env_name, **({"backend": backend} if backend else {}))
+  space = env.action_space(params)
+  policies = {"random": lambda obs, rng: space.sample(rng)}
+  if not discrete:
+    policies["zero"] = lambda obs, rng: jnp.zeros(space.shape, jnp.float32)
+  levels = {}
+  for name, act in policies.items():
+    lengths, returns = evaluate(
+      act, jax.random.PRNGKey(seed), env, params, episodes, int(params.max_steps_in_episode)
+    )
+    returns = np.asarray(returns, np.float64)
+    mean, half = mean_ci(returns)
+    levels[name] = {
+      "policy": LEVEL_POLICIES[name],
+      "mean": round(float(mean), 2),
+      "ci95": round(float(half), 2),
+      "min": round(float(returns.min()), 2),
+      "max": round(float(returns.max()), 2),
+      "episode_length": round(float(np.mean(lengths)), 1),
+    }
+  return {"task": task, "env": env_name, "episodes": episodes, "seed": seed, "levels": levels}
+
+
+def write_levels(task: str, out_dir: Path, episodes: int = 16, seed: int = 0) -> Path:
+  """`reference_levels` into `out_dir`/levels.json, with the command and commit (the report
+  draws each level into its task's return panel)."""
+  measured = reference_levels(task, episodes, seed)
+  out_dir = Path(out_dir)
+  out_dir.mkdir(parents=True, exist_ok=True)
+  revision = engine.source_revision()
+  measured["command"] = (
+    f"python -m experiments offpolicy levels --task {task} --episodes {episodes}"
+    f" --seed {seed} --out {out_dir}"
+  )
+  measured["commit"] = revision["git_commit"]
+  measured["date"] = datetime.date.today().isoformat()
+  path = out_dir / LEVELS_FILE
+  path.write_text(json.dumps(measured, indent=2) + "\n")
+  return path
+
+
 # --- the online critic's jumps ---------------------------------------------------------
 
 JUMPS_FILE = "jumps.csv"
@@ -788,6 +854,11 @@ def main(argv: list[str] | None = None) -> int:
                  help="the outlier model (default sign)")  # fmt: skip
   j.add_argument("--learning-starts", type=int, default=LEARNING_STARTS)
   j.add_argument("--out", type=Path, required=True)
+  lv = sub.add_parser("levels", help="random and zero-action returns: a probe's floor")
+  lv.add_argument("--task", choices=REPLAY_TASKS, required=True)
+  lv.add_argument("--episodes", type=int, default=16)
+  lv.add_argument("--seed", type=int, default=0)
+  lv.add_argument("--out", type=Path, required=True)
   m = sub.add_parser("merge", help="join seed parts (--first-seed) into the whole study")
   m.add_argument("parts", type=Path, nargs="+")
   m.add_argument("--out", type=Path, required=True)
@@ -814,6 +885,22 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as error:
       print(f"error: {error}", file=sys.stderr)
       return 2
+    return 0
+  if args.command == "levels":
+    from experiments import noise
+
+    noise.silence()
+    try:
+      path = write_levels(args.task, args.out, args.episodes, args.seed)
+    except ValueError as error:
+      print(f"error: {error}", file=sys.stderr)
+      return 2
+    for name, level in json.loads(path.read_text())["levels"].items():
+      print(
+        f"{name}: {level['mean']:.1f} ± {level['ci95']:.1f}"
+        f" (episode length {level['episode_length']:g})"
+      )
+    print(path)
     return 0
   if args.command == "merge":
     try:

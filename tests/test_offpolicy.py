@@ -450,3 +450,43 @@ def test_report_compares_every_method_of_a_group_with_rejax_soft_update(tmp_path
   assert "| hard | dqn | cartpole_v1 | soft | 1 | 500 | 4,096 |" in summary
   assert (tmp_path / "offpolicy_dqn_cartpole_v1_sign_100_at_0_01.png").exists()
   assert offpolicy.main(["report", str(tmp_path / "empty")]) == 2  # one line, no traceback
+
+
+def test_levels_are_the_random_and_zero_action_returns_and_the_report_measures_a_probe(tmp_path):
+  """`offpolicy levels` writes a task's floors; a `--prob 0` study is a budget probe: the
+  report gives its curve, its final score against the highest floor and its last quarter."""
+  assert offpolicy.main(["levels", "--task", "cartpole_v1", "--episodes", "8",
+                         "--out", str(tmp_path / "levels")]) == 0  # fmt: skip
+  measured = json.loads((tmp_path / "levels" / "levels.json").read_text())
+  random = measured["levels"]["random"]
+  assert set(measured["levels"]) == {"random"}  # no zero action in a discrete task
+  # CartPole pays 1 per step: every return is its episode's length; random falls in ~22.
+  assert random["mean"] == pytest.approx(random["episode_length"], abs=0.01)
+  assert 8 < random["mean"] < 60 and random["min"] <= random["mean"] <= random["max"]
+  assert measured["command"].startswith("python -m experiments offpolicy levels --task cartpole")
+  with pytest.raises(ValueError, match="episodes"):
+    offpolicy.reference_levels("cartpole_v1", episodes=1)
+  corruption = {"prob": 0.0, "scale": 100.0, "name": "sign"}
+  study = dict(agent="dqn", task="cartpole_v1", steps=4000, eval_every=1000, tau=0.005,
+               learning_starts=500, corruption=corruption, methods=["soft"])  # fmt: skip
+  rows = [
+    dict(agent="dqn", task="cartpole_v1", method="soft", corruption=0.0, seed=seed, eval=k,
+         step=1000 * k, **{"return": 20.0 + k * (30.0 + seed)}, rate_mean=0.005,
+         rate_min=0.005, rate_max=0.005, divergence=0.01, q_target=1.0)
+    for seed in range(3) for k in range(5)
+  ]  # fmt: skip
+  _write_study(tmp_path / "probe", rows, study)
+  summary = report.write_report(tmp_path).read_text()
+  # Final score: the mean of steps 3,000 and 4,000 per seed (125, 128.5, 132); the floor is
+  # the random level; the last quarter runs from step 3,000 (the nearest to 3/4 of 4,000).
+  final = report.mean_ci([125.0, 128.5, 132.0])
+  floor = random["mean"]
+  assert "### DQN on cartpole_v1, soft: 3 seeds, 4,000 steps" in summary
+  assert f"Final score {final[0]:.1f} ± {final[1]:.1f}: clears the random floor ({floor:.1f})" in (
+    summary
+  )
+  change = report.mean_ci([30.0, 31.0, 32.0])
+  assert f"Change from step 3,000 to the end: {change[0]:.1f} ± {change[1]:.1f}." in summary
+  assert "| 2,000 | 82.0 ± " in summary and "| 0 | 20.0 ± 0.0 |" in summary
+  assert "| probe | dqn | cartpole_v1 | soft |" in summary  # the runs table
+  assert (tmp_path / "offpolicy_dqn_cartpole_v1_none_clean_only.png").exists()

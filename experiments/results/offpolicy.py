@@ -31,6 +31,8 @@ FINAL_EVALS = 2
 LEARNING_STARTS = 2048
 ALPHA = 0.05  # the verdicts' level, on Holm-adjusted p-values
 JUMP_QUANTILE = "q99"  # the jumps table's quantile of Delta^2 over the clean run's median
+CLEAN_ONLY = "none (clean only)"  # a budget probe's group (`--prob 0`)
+LEVELS_FILE = "levels.json"  # `offpolicy levels`: a task's random and zero-action returns
 
 
 class Study(NamedTuple):
@@ -66,6 +68,8 @@ class Study(NamedTuple):
     corruption = self.config.get("corruption")
     if not corruption:
       return "corrupted (model not recorded)"
+    if float(corruption["prob"]) == 0:  # a budget probe: `--prob 0` runs the clean task only
+      return CLEAN_ONLY
     return outlier_label(
       corruption.get("name", "scale"), float(corruption["prob"]), float(corruption["scale"])
     )
@@ -127,7 +131,7 @@ class Group(NamedTuple):
   task: str
   outliers: str
   steps: int
-  rows: list[dict]  # every study's rows, "method" = `Study.method_label`
+  rows: list[dict]  # every study's rows, "method" = `Study.method_label`, "tau" the study's
   studies: list[Study]
   baseline: str
 
@@ -151,7 +155,11 @@ def groups(studies: list[Study]) -> list[Group]:
   for (agent, task, outliers, steps), members in sorted(by_key.items()):
     taus = Counter(s.tau for s in members if s.tau is not None and s.tau < 1)
     common = taus.most_common(1)[0][0] if taus else None
-    rows = [{**r, "method": s.method_label(r["method"], common)} for s in members for r in s.rows]
+    rows = [
+      {**r, "method": s.method_label(r["method"], common), "tau": s.tau}
+      for s in members
+      for r in s.rows
+    ]
     labels = list(dict.fromkeys(r["method"] for r in rows))
     soft = [
       s.method_label("soft", common) for s in members if s.tau == common and s.target_every == 1
@@ -270,6 +278,41 @@ def load_jumps(root: Path) -> list[dict]:
       folder=path.parent, agent=flags["--agent"], task=flags["--task"],
       outliers=outlier_label(flags["--outlier"], float(flags["--prob"]), float(flags["--scale"])),
       steps=int(flags["--steps"]), seeds=int(flags["--seeds"]), rows=rows,
+    ))  # fmt: skip
+  return out
+
+
+def load_levels(root: Path) -> dict[str, dict]:
+  """Every `offpolicy levels` file under `root`, by task (the last one found wins)."""
+  return {
+    (measured := json.loads(path.read_text()))["task"]: measured
+    for path in sorted(Path(root).rglob(LEVELS_FILE))
+  }
+
+
+def probe_summary(group: Group, levels: dict | None = None) -> list[dict]:
+  """A budget probe (clean runs only) per method: the return at every evaluation (mean and
+  95% CI over seeds), the final score against the task's highest floor (`levels`: random or
+  standing still), and the change over the budget's last quarter (per seed, the last
+  evaluation minus the one nearest 3/4 of the steps): does the curve still rise?"""
+  steps = sorted({int(r["step"]) for r in group.rows})
+  floor = None
+  if levels:
+    name, level = max(levels["levels"].items(), key=lambda item: item[1]["mean"])
+    floor = (name, float(level["mean"]))
+  out = []
+  for (method, corruption), values in curves(group.rows, "return").items():
+    if corruption != 0:
+      continue
+    done = values.shape[1]
+    quarter = int(np.argmin([abs(s - 0.75 * steps[done - 1]) for s in steps[:done]]))
+    final = values[:, -FINAL_EVALS:].mean(axis=1)
+    mean, half = mean_ci(final)
+    out.append(dict(
+      method=method, seeds=values.shape[0], steps=steps[:done],
+      curve=[mean_ci(values[:, k]) for k in range(done)], final=(mean, half),
+      floor=floor, clears=None if floor is None else bool(mean - half > floor[1]),
+      last_quarter=(steps[quarter], mean_ci(values[:, -1] - values[:, quarter])),
     ))  # fmt: skip
   return out
 
@@ -415,6 +458,47 @@ def write_report(root: Path) -> Path:
         f"| {pair('delta2', 'share_jumps', True)} | {pair('delta2', JUMP_QUANTILE, False)} "
         f"| {pair('step2', 'share_jumps', True)} | {j['folder'].relative_to(root)} |"
       )
+  levels = load_levels(root)
+  probes = [g for g in all_groups if g.outliers == CLEAN_ONLY]
+  if probes:
+    lines += [
+      "",
+      "## Budget probes (clean runs only): does the baseline learn at this budget?",
+      "",
+      "The clean return per evaluation, mean ± 95% CI over seeds; the task's floors"
+      " (`offpolicy levels`: uniform random actions, the zero action); the final score"
+      f" (last {FINAL_EVALS} evaluations) against the highest floor (*clears* when its CI's"
+      " lower end is above it); the change over the budget's last quarter, per seed"
+      " (still rising when its CI is above 0).",
+    ]
+    for g in probes:
+      task_levels = levels.get(g.task)
+      for probe in probe_summary(g, task_levels):
+        at, change = probe["last_quarter"]
+        lines += ["", f"### {g.agent.upper()} on {g.task}, {probe['method']}: {probe['seeds']}"
+                  f" seeds, {probe['steps'][-1]:,} steps", ""]  # fmt: skip
+        if task_levels:
+          floors = ", ".join(
+            f"{name} {_ci((lv['mean'], lv['ci95']))}" for name, lv in task_levels["levels"].items()
+          )
+          lines.append(f"Floors ({task_levels['episodes']} episodes): {floors}.")
+        else:
+          lines.append(f"Floors: not measured (no {LEVELS_FILE} for {g.task} under the folder).")
+        verdict_text = ""
+        if probe["floor"] is not None:
+          name, value = probe["floor"]
+          verdict_text = (
+            f": {'clears' if probe['clears'] else 'does not clear'} the {name} floor ({value:.1f})"
+          )
+        lines += [
+          f"Final score {_ci(probe['final'])}{verdict_text}. Change from step {at:,} to the"
+          f" end: {_ci(change)}.",
+          "",
+          "| step | return |",
+          "|---:|---:|",
+          *(f"| {step:,} | {_ci(c)} |" for step, c in zip(probe["steps"], probe["curve"],
+                                                         strict=True)),
+        ]  # fmt: skip
   lines += [
     "",
     "## Runs",
@@ -436,14 +520,14 @@ def write_report(root: Path) -> Path:
     )
   for g in all_groups:
     figure = root / f"offpolicy_{g.name}.png"
-    _figure(g, figure)
+    _figure(g, figure, levels.get(g.task))
     lines += ["", f"![{g.agent} on {g.task}, {g.outliers}]({figure.name})"]
   path = root / REPORT_FILE
   path.write_text("\n".join(lines) + "\n")
   return path
 
 
-def _figure(group: Group, path: Path) -> None:
+def _figure(group: Group, path: Path, levels: dict | None = None) -> None:
   import matplotlib
 
   matplotlib.use("Agg")
@@ -452,7 +536,7 @@ def _figure(group: Group, path: Path) -> None:
   steps = sorted({int(r["step"]) for r in group.rows})
   fields = [
     ("return", "clean return"),
-    ("rate_mean", "mean τ_i (critic)"),
+    ("rate_mean", "mean τ_i / τ (critic)"),
     ("divergence", "mean |θ - φ| (critic)"),
     ("q_target", "target Q"),
   ]
@@ -461,6 +545,8 @@ def _figure(group: Group, path: Path) -> None:
   fig, axes = plt.subplots(1, len(fields), figsize=(4.0 * len(fields), 3.2))
   for ax, (field, label) in zip(axes, fields, strict=True):
     for (method, corruption), values in curves(group.rows, field).items():
+      if field == "rate_mean":  # each method over its own tau: the hard copy's 1 is its tau
+        values = values / float(next(r["tau"] or 1.0 for r in group.rows if r["method"] == method))
       mean = values.mean(axis=0)
       half = np.asarray([mean_ci(values[:, k])[1] for k in range(values.shape[1])])
       style = "-" if corruption == 0 else "--"
@@ -469,6 +555,9 @@ def _figure(group: Group, path: Path) -> None:
       ax.plot(steps[: len(mean)], mean, style, color=color, label=name)
       if values.shape[0] > 1:
         ax.fill_between(steps[: len(mean)], mean - half, mean + half, color=color, alpha=0.12)
+    if field == "return" and levels:
+      for (name, level), style in zip(levels["levels"].items(), (":", "-."), strict=False):
+        ax.axhline(level["mean"], color="gray", linestyle=style, linewidth=1, label=name)
     ax.set_title(label, fontsize=9)
     ax.set_xlabel("environment steps")
   axes[0].legend(fontsize=7)
