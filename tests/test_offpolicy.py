@@ -485,6 +485,14 @@ def test_levels_are_the_random_and_zero_action_returns_and_the_report_measures_a
   assert f"Final score {final[0]:.1f} ± {final[1]:.1f}: clears the random floor ({floor:.1f})" in (
     summary
   )
+  learns = (
+    f"| dqn | cartpole_v1 | none (clean only) | 4,000 | soft | {final[0]:.1f} ± {final[1]:.1f}"
+  )
+  assert f"{learns} | random {floor:.1f} | yes |" in summary
+  (probe,) = report.groups(report.load_studies(tmp_path))
+  higher = {"levels": {"random": {"mean": 26.0}, "zero": {"mean": final[0] - final[1] + 0.1}}}
+  assert report.baseline_learns(probe, higher)["learns"] is False
+  assert report.baseline_learns(probe, higher)["floor"][0] == "zero"
   change = report.mean_ci([30.0, 31.0, 32.0])
   assert f"Change from step 3,000 to the end: {change[0]:.1f} ± {change[1]:.1f}." in summary
   assert "| 2,000 | 82.0 ± " in summary and "| 0 | 20.0 ± 0.0 |" in summary

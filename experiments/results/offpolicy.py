@@ -290,6 +290,19 @@ def load_levels(root: Path) -> dict[str, dict]:
   }
 
 
+def baseline_learns(group: Group, levels: dict) -> dict | None:
+  """Does the group's baseline learn its task? Its clean final score (mean, 95% CI half)
+  against the highest of the task's floors (`offpolicy levels`); `learns` when the CI's lower
+  end is above it. None when the group has no clean run of its baseline."""
+  base = final_scores(group.rows).get((group.baseline, 0.0))
+  if base is None:
+    return None
+  name, level = max(levels["levels"].items(), key=lambda item: item[1]["mean"])
+  mean, half = mean_ci(base)
+  lower = mean - (0.0 if math.isnan(half) else half)
+  return dict(final=(mean, half), floor=(name, float(level["mean"])), learns=lower > level["mean"])
+
+
 def probe_summary(group: Group, levels: dict | None = None) -> list[dict]:
   """A budget probe (clean runs only) per method: the return at every evaluation (mean and
   95% CI over seeds), the final score against the task's highest floor (`levels`: random or
@@ -459,6 +472,30 @@ def write_report(root: Path) -> Path:
         f"| {pair('step2', 'share_jumps', True)} | {j['folder'].relative_to(root)} |"
       )
   levels = load_levels(root)
+  learns = [(g, levels[g.task]) for g in all_groups if g.task in levels]
+  if learns:
+    lines += [
+      "",
+      "## Does the baseline learn? (its clean final score against the task's floors)",
+      "",
+      "The floors: `offpolicy levels`, the return of uniform random actions and of the zero"
+      " action (standing still) on the clean task. *Learns*: the CI's lower end of the"
+      " baseline's clean final score is above the highest floor; a comparison where it does"
+      " not compares agents that have not learnt the task.",
+      "",
+      "| agent | task | the group's outliers | steps | baseline | its clean final score"
+      " | highest floor | learns? |",
+      "|---|---|---|---:|---|---:|---:|---|",
+    ]
+    for g, task_levels in learns:
+      if (learnt := baseline_learns(g, task_levels)) is None:
+        continue
+      name, value = learnt["floor"]
+      lines.append(
+        f"| {g.agent} | {g.task} | {g.outliers} | {g.steps:,} | {g.baseline}"
+        f" | {_ci(learnt['final'])} | {name} {value:.1f}"
+        f" | {'yes' if learnt['learns'] else '**no**'} |"
+      )
   probes = [g for g in all_groups if g.outliers == CLEAN_ONLY]
   if probes:
     lines += [
