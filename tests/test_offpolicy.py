@@ -268,6 +268,9 @@ def test_the_engine_runs_rejax_own_steps_in_chunks(whole, tmp_path):
     16,
     2,
   )
+  # The report's runs table shows each part's timing.
+  flat = report._flat(written)
+  assert len(flat["wall_s"].split(" / ")) == 2 and flat["seeds"] == 4
   overlapping = [str(whole_dir), str(tmp_path / "seeds1-2")]
   assert offpolicy.main(["merge", *overlapping, "--out", str(tmp_path / "x")]) == 2
   study = offpolicy.ReplayStudy("sac", "pendulum", **TINY)

@@ -96,12 +96,22 @@ def outlier_label(name: str, prob: float, scale: float) -> str:
   return f"{name} {size} at {prob:.3g}" if name != "scale" else f"r → {scale:g} r at {prob:.3g}"
 
 
+def _shown(value: float | None) -> str:
+  return "—" if value is None else f"{value:,}"
+
+
 def _flat(config: dict) -> dict:
   """A study engine run keeps the study under "study" and its last stretch's timing under
   "timing"; the one-call runner before it (2026-12-16) wrote both flat. Either reads as one
-  flat dict."""
+  flat dict. A merged study's timing and date are its parts', joined by " / "."""
   if not isinstance(config.get("study"), dict):
     return config
+  parts = config.get("parts")
+  if parts:  # a merged study (`offpolicy merge`): each part's timing, in the parts' order
+    fields = ("compile_s", "wall_s", "agent_steps_per_s")
+    timing = {f: " / ".join(_shown(p.get("timing", {}).get(f)) for p in parts) for f in fields}
+    started = sorted(str(p.get("started", ""))[:10] for p in parts)
+    return {**config["study"], **timing, "date": " / ".join(dict.fromkeys(started))}
   return {
     **config["study"],
     **config.get("timing", {}),
@@ -553,7 +563,8 @@ def write_report(root: Path) -> Path:
       f"| {'—' if s.tau is None else f'{s.tau:g}'} | {s.target_every} "
       f"| {c.get('steps', 0):,} | {c.get('eval_every', 0):,} | {c.get('agents', '—')} "
       f"| {c.get('compile_s', '—')} | {c.get('wall_s', '—')} "
-      f"| {'—' if rate is None else f'{rate:,}'} | {c.get('date', '—')} |"
+      f"| {'—' if rate is None else rate if isinstance(rate, str) else f'{rate:,}'}"
+      f" | {c.get('date', '—')} |"
     )
   for g in all_groups:
     figure = root / f"offpolicy_{g.name}.png"
@@ -569,6 +580,7 @@ def _figure(group: Group, path: Path, levels: dict | None = None) -> None:
 
   matplotlib.use("Agg")
   import matplotlib.pyplot as plt
+  from matplotlib.ticker import FuncFormatter
 
   steps = sorted({int(r["step"]) for r in group.rows})
   fields = [
@@ -580,6 +592,8 @@ def _figure(group: Group, path: Path, levels: dict | None = None) -> None:
   methods = list(dict.fromkeys(r["method"] for r in group.rows))
   colors = dict(zip(methods, plt.rcParams["axes.prop_cycle"].by_key()["color"], strict=False))
   fig, axes = plt.subplots(1, len(fields), figsize=(4.0 * len(fields), 3.2))
+  # 300000 -> 300k: long budgets' tick labels run into one another otherwise.
+  _thousands = FuncFormatter(lambda x, _: f"{x / 1000:g}k" if x else "0")
   for ax, (field, label) in zip(axes, fields, strict=True):
     for (method, corruption), values in curves(group.rows, field).items():
       if field == "rate_mean":  # each method over its own tau: the hard copy's 1 is its tau
@@ -597,6 +611,7 @@ def _figure(group: Group, path: Path, levels: dict | None = None) -> None:
         ax.axhline(level["mean"], color="gray", linestyle=style, linewidth=1, label=name)
     ax.set_title(label, fontsize=9)
     ax.set_xlabel("environment steps")
+    ax.xaxis.set_major_formatter(_thousands)
   axes[0].legend(fontsize=7)
   fig.suptitle(
     f"{group.agent.upper()} on {group.task}, outliers {group.outliers}: mean and 95% CI over seeds",
