@@ -96,8 +96,9 @@ def outlier_label(name: str, prob: float, scale: float) -> str:
   return f"{name} {size} at {prob:.3g}" if name != "scale" else f"r → {scale:g} r at {prob:.3g}"
 
 
-def _shown(value: float | None) -> str:
-  return "—" if value is None else f"{value:,}"
+def _shown(value: float | str | None) -> str:
+  """A timing cell: "—" when not recorded, a number with thousands separators, text as is."""
+  return "—" if value is None else value if isinstance(value, str) else f"{value:,}"
 
 
 def _flat(config: dict) -> dict:
@@ -563,8 +564,7 @@ def write_report(root: Path) -> Path:
       f"| {'—' if s.tau is None else f'{s.tau:g}'} | {s.target_every} "
       f"| {c.get('steps', 0):,} | {c.get('eval_every', 0):,} | {c.get('agents', '—')} "
       f"| {c.get('compile_s', '—')} | {c.get('wall_s', '—')} "
-      f"| {'—' if rate is None else rate if isinstance(rate, str) else f'{rate:,}'}"
-      f" | {c.get('date', '—')} |"
+      f"| {_shown(rate)} | {c.get('date', '—')} |"
     )
   for g in all_groups:
     figure = root / f"offpolicy_{g.name}.png"
