@@ -15,6 +15,7 @@ pytest.importorskip("rejax")
 
 from experiments import offpolicy
 from experiments.results import offpolicy as report
+from experiments.results.stats import holm
 
 
 def _rollout(env, params, steps=50):
@@ -318,6 +319,24 @@ def test_robustness_verdicts_follow_which_method_stays_closer_to_clean():
   assert farther["return drop"]["verdict"] == "hurts"
   same = {r["measure"]: r for r in report.robustness(_synthetic_rows(shift_tsoft=100.0))}
   assert same["return drop"]["verdict"] == "ties"
+
+
+def test_holm_families_are_groups_so_a_joining_study_moves_no_other_groups_values():
+  """Holm adjusts over one group's rows (agent, task, outlier model, budget): adding a study of
+  another task leaves the first group's adjusted p-values and verdicts as they were."""
+  alone = _synthetic_rows(shift_tsoft=10.0)
+  other = report.groups([report.Study(Path("other"), [
+    {**r, "task": "halfcheetah"} for r in alone[0].rows], {"tau": 0.005})])  # fmt: skip
+  both = alone + other
+  for measure_rows in (report.comparisons, report.robustness):
+    first = measure_rows(alone)
+    joined = [r for r in measure_rows(both) if r["group"].task == "pendulum"]
+    assert [r["p_holm"] for r in joined] == [r["p_holm"] for r in first]
+    assert [r["verdict"] for r in joined] == [r["verdict"] for r in first]
+  compared = report.comparisons(both)
+  family = [r for r in compared if r["group"].task == "halfcheetah"]
+  assert [r["p_holm"] for r in family] == pytest.approx(holm([r["p"] for r in family]))
+  assert len(compared) == 2 * len(family)  # the whole table would be a family twice as large
 
 
 def test_a_study_of_other_nus_names_its_methods_and_shares_the_program(whole, tmp_path):

@@ -216,14 +216,20 @@ def _compare(a: np.ndarray, b: np.ndarray) -> dict:
 
 
 def _holm_verdicts(rows: list[dict], higher_is_better: bool = True) -> None:
-  for row, adjusted in zip(rows, holm([r["p"] for r in rows]), strict=True):
-    row["p_holm"] = adjusted
-    row["verdict"] = verdict(row["diff"], adjusted, higher_is_better)
+  """Holm over each group's rows: a family is one study's questions (one agent, task,
+  outlier model and budget), so a study's adjusted p-values do not move as others join."""
+  by_group = defaultdict(list)
+  for row in rows:
+    by_group[row["group"].name, row["group"].steps].append(row)
+  for family in by_group.values():
+    for row, adjusted in zip(family, holm([r["p"] for r in family]), strict=True):
+      row["p_holm"] = adjusted
+      row["verdict"] = verdict(row["diff"], adjusted, higher_is_better)
 
 
 def comparisons(all_groups: list[Group]) -> list[dict]:
   """Per group, rewards (clean, outliers) and method other than the baseline: the final
-  return against the baseline's (Welch), Holm over every row."""
+  return against the baseline's (Welch), Holm over the group's rows."""
   rows = []
   for group in all_groups:
     scores = final_scores(group.rows)
@@ -243,7 +249,7 @@ def robustness(all_groups: list[Group]) -> list[dict]:
   """Does a method stay closer to its clean runs than the baseline? Per seed (a seed's clean
   and outlier runs start from the same key), the return's drop (clean final score - with
   outliers) and the target critic's shift |Q outliers - Q clean| at the end; Welch against
-  the baseline's and Holm over the rows, per measure. `diff` > 0: the method drops (shifts)
+  the baseline's and Holm over the group's rows, per measure. `diff` > 0: the method drops (shifts)
   more; its verdict "helps" when it is significantly closer to clean."""
   drops, shifts = [], []
   for group in all_groups:
@@ -384,7 +390,9 @@ def write_report(root: Path) -> Path:
     f"Final score: the mean clean return over the last {FINAL_EVALS} evaluations of a run;"
     " mean ± 95% CI over seeds. Each method is compared with its group's baseline (rejax's"
     " soft update, nu = inf): the difference ± its 95% CI (Welch), Welch's p and Holm's"
-    f" adjustment over the table's rows. Verdict on the Holm-adjusted p: below {ALPHA:g},"
+    " adjustment over its group's rows of the table (a family is one group: agent, task,"
+    " outlier model, budget; so a group's values do not move as other studies join)."
+    f" Verdict on the Holm-adjusted p: below {ALPHA:g},"
     " **helps** or **hurts** by the sign; otherwise **ties** (no difference this many seeds"
     " detect; the CI says how large one could be). Q: the target critic's mean Q on a replay"
     " sample at the end.",
