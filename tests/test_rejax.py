@@ -1,4 +1,4 @@
-"""tsoft_jax.rejax: rejax's SAC, TD3 and DQN with t-soft targets.
+"""tsoft_jax.rejax: rejax's SAC, TD3, DQN and IQN with t-soft targets.
 
 nu = inf is rejax's own agent to the bit (DQN's periodic hard copy, where soft and t-soft
 are the same numbers, is tested in tests/test_offpolicy.py); the t-soft statistics survive
@@ -20,16 +20,19 @@ import pytest
 rejax = pytest.importorskip("rejax")
 
 import tsoft_jax  # noqa: E402
-from tsoft_jax.rejax import TSoftDQN, TSoftSAC, TSoftTD3  # noqa: E402
+from tsoft_jax.rejax import TSoftDQN, TSoftIQN, TSoftSAC, TSoftTD3  # noqa: E402
 
 # Short runs on gymnax's Pendulum (CartPole for the discrete agents): learning starts after
 # 128 steps; two evaluations (before and after), 128 episodes each, are most of a run.
 SHORT = dict(env="Pendulum-v1", total_timesteps=512, eval_freq=512, fill_buffer=128, polyak=0.995)
 DISCRETE = {**SHORT, "env": "CartPole-v1"}
+# IQN with 8 quantile samples (rejax's default: 64 each), so that its test costs a DQN's.
+QUANTILES = {**DISCRETE, "num_tau_samples": 8, "num_tau_prime_samples": 8}
 AGENTS = {
   "sac": (TSoftSAC, rejax.SAC, SHORT, {"critic_target_tsoft"}),
   "td3": (TSoftTD3, rejax.TD3, SHORT, {"critic_target_tsoft", "actor_target_tsoft"}),
   "dqn": (TSoftDQN, rejax.DQN, DISCRETE, {"q_target_tsoft"}),
+  "iqn": (TSoftIQN, rejax.IQN, QUANTILES, {"q_target_tsoft"}),
 }
 
 

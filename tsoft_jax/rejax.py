@@ -1,17 +1,17 @@
-"""t-soft target networks for rejax's SAC, TD3 and DQN (the optional extra `tsoft_jax[rejax]`).
+"""t-soft target networks for rejax's SAC, TD3, DQN and IQN (the optional extra `tsoft_jax[rejax]`).
 
 rejax (https://github.com/keraJLi/rejax) updates every target network through one hook,
 `TargetNetworkMixin.maybe_update_target_params`: Polyak averaging,
 `phi <- polyak phi + (1 - polyak) theta`, every `target_update_freq` environment steps.
-`TSoftSAC`, `TSoftTD3` and `TSoftDQN` are rejax's own agents with that step
+`TSoftSAC`, `TSoftTD3`, `TSoftDQN` and `TSoftIQN` are rejax's own agents with that step
 replaced by the t-soft update (`tsoft_jax.tsoft_incremental_update`): the train state
 carries a `TSoftState` beside each target (`critic_target_tsoft`, for TD3 also
-`actor_target_tsoft`, for DQN `q_target_tsoft`), and everything else -- networks,
+`actor_target_tsoft`, for DQN and IQN `q_target_tsoft`), and everything else -- networks,
 losses, replay, exploration, evaluation -- is rejax's.
 
-DQN's periodic hard copy is rejax's `polyak = 0` every `target_update_freq` steps: tau = 1,
-where the t-soft update is the same copy for any `nu` (W_i = 0, tau_i = 1). A t-soft DQN
-therefore takes a tau below 1 (`polyak > 0`), every step or every n steps.
+DQN's (and IQN's) periodic hard copy is rejax's `polyak = 0` every `target_update_freq` steps:
+tau = 1, where the t-soft update is the same copy for any `nu` (W_i = 0, tau_i = 1). A t-soft
+DQN therefore takes a tau below 1 (`polyak > 0`), every step or every n steps.
 
 The default rate is rejax's, tau = 1 - polyak, and the update runs when rejax's hook would
 (the last step of `train_iteration` in every one of these agents). `nu`, `target_eps` and
@@ -47,6 +47,7 @@ import jax.numpy as jnp
 from flax import struct
 from rejax.algos.algorithm import register_init
 from rejax.algos.dqn import DQN
+from rejax.algos.iqn import IQN
 from rejax.algos.mixins import TargetNetworkMixin
 from rejax.algos.sac import SAC
 from rejax.algos.td3 import TD3
@@ -55,7 +56,7 @@ from tsoft_jax._rule import RULES
 from tsoft_jax._types import TSoftState
 from tsoft_jax._update import init_tsoft_state, tsoft_incremental_update
 
-__all__ = ["TSoftDQN", "TSoftSAC", "TSoftTD3", "TSoftTargetMixin"]
+__all__ = ["TSoftDQN", "TSoftIQN", "TSoftSAC", "TSoftTD3", "TSoftTargetMixin"]
 
 
 class TSoftTargetMixin(TargetNetworkMixin):
@@ -164,5 +165,11 @@ class TSoftTD3(TSoftTargetMixin, TD3):
 
 class TSoftDQN(TSoftTargetMixin, DQN):
   """rejax's DQN (double DQN by default, `ddqn`) with a t-soft target of its Q-network."""
+
+  TARGETS: ClassVar[tuple[tuple[str, str], ...]] = (("q_ts", "q_target_params"),)
+
+
+class TSoftIQN(TSoftTargetMixin, IQN):
+  """rejax's IQN (implicit quantile networks) with a t-soft target of its quantile network."""
 
   TARGETS: ClassVar[tuple[tuple[str, str], ...]] = (("q_ts", "q_target_params"),)
