@@ -321,6 +321,7 @@ def prepare_out_dir(
   normalise: Callable[[dict], dict] = _identity,
   versions: Sequence[str] = (),
   results_file: str = "scores.csv",
+  extends: Callable[[dict], bool] | None = None,
 ) -> bool:
   """Checks `out_dir` against the study and writes its config.json. Returns: resume?
 
@@ -334,6 +335,9 @@ def prepare_out_dir(
     versions: packages to record beside the default ones (`package_versions`).
     results_file: a file the finished study writes: a folder holding it (or a checkpoint)
       of another study is refused.
+    extends: `existing study -> bool`: whether this study may continue the folder's other
+      study from its checkpoint (a longer budget of the same agents). The folder's study
+      is then recorded in config.json's "extended_from", oldest first.
 
   Raises StudyMismatchError, touching nothing, if the folder holds another study.
   """
@@ -341,13 +345,16 @@ def prepare_out_dir(
     out_dir.mkdir(parents=True, exist_ok=True)
   config_path = out_dir / CONFIG_FILE
   resume = has_checkpoint(out_dir)
-  earlier_runs = []
+  earlier_runs, extended_from = [], []
   if config_path.exists():
     written = json.loads(config_path.read_text())
     existing = written.get("study")
     with contextlib.suppress(KeyError, TypeError, ValueError):
       existing = normalise(existing)
-    if existing != study and (resume or (out_dir / results_file).exists()):
+    extended_from = list(written.get("extended_from", []))
+    if existing != study and resume and extends is not None and extends(existing):
+      extended_from.append(existing)
+    elif existing != study and (resume or (out_dir / results_file).exists()):
       raise StudyMismatchError(
         f"{out_dir} holds a different study (its {CONFIG_FILE} differs from this one); "
         "use another --out folder or delete that one"
@@ -376,6 +383,7 @@ def prepare_out_dir(
     **provenance,
     # Other code or versions that ran earlier chunks of this study (resumed), oldest first.
     "earlier_runs": distinct,
+    **({"extended_from": extended_from} if extended_from else {}),
     "rerun": rerun,
   }
   if jax.process_count() > 1:

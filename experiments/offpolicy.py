@@ -32,6 +32,7 @@ import itertools
 import json
 import math
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -50,6 +51,7 @@ from experiments.config import REPLAY_TASKS, task_spec
 
 AGENTS = ("sac", "td3", "dqn")
 DISCRETE_AGENTS = ("dqn",)  # the agents of tasks with discrete actions
+EXTENDABLE_AGENTS = ("sac", "td3")  # nothing in them depends on the budget (`run`, extend)
 # Per agent: the train state's online network and its target (and the target's TSoftState
 # beside it, `TSoftTargetMixin.tsoft_field`): the one that the evaluations and jumps read.
 CRITICS = {
@@ -444,8 +446,12 @@ def replay_family(study: ReplayStudy) -> engine.Family:
 
     like = template.train_state["replay_buffer"].data
     data = jax.tree.map(pad, buffer.data, like)
+    # A study extended to a longer budget (`run(..., extend=True)`) has room for more
+    # evaluations than its checkpoint holds: the rows to come start as zeros.
+    evals = pad(stored.evals, template.evals)
     return stored.replace(
-      train_state={**stored.train_state, "replay_buffer": buffer.replace(data=data)}
+      train_state={**stored.train_state, "replay_buffer": buffer.replace(data=data)},
+      evals=evals,
     )
 
   return engine.Family(
@@ -478,12 +484,38 @@ def write_evals(path: Path, study: ReplayStudy, evals: np.ndarray) -> Path:
   return path
 
 
+def shorter_budget_of(study: ReplayStudy) -> Callable[[dict], bool]:
+  """`existing study -> bool`: whether a folder's study (config.json's "study") is `study`
+  at a shorter budget that ends on an evaluation, so that `study` may continue its agents.
+  Only SAC and TD3: nothing in them depends on the budget, while DQN's ε decays over it."""
+  wanted = study.describe()
+
+  def shorter(existing: dict) -> bool:
+    if study.agent not in EXTENDABLE_AGENTS or not isinstance(existing, dict):
+      return False
+    steps = existing.get("steps")
+    return (
+      isinstance(steps, int)
+      and 0 < steps < study.steps
+      and steps % study.eval_every == 0
+      and {**existing, "steps": study.steps} == wanted
+    )
+
+  return shorter
+
+
+def _written_study(out_dir: Path) -> dict | None:
+  path = out_dir / engine.CONFIG_FILE
+  return json.loads(path.read_text()).get("study") if path.exists() else None
+
+
 def run(
   study: ReplayStudy,
   out_dir: str | Path,
   *,
   progress: bool = False,
   max_chunks: int | None = None,
+  extend: bool = False,
 ) -> Path | None:
   """Runs (or resumes) `study` (soft and t-soft x clean and corrupted x seeds) into `out_dir`
   on the study engine: one chunk per evaluation, a checkpoint after each, the agents sharded
@@ -491,17 +523,36 @@ def run(
   budget, commit, versions, machine, and this stretch's timing). Returns evals.csv's path,
   or None when `max_chunks` stopped it early (resumable).
 
+  `extend`: the folder may hold this study at a shorter budget, finished or not
+  (`shorter_budget_of`); its agents go on from their checkpoint to `study.steps`, the
+  shorter budget's evals.csv is kept as `evals_<steps>_steps.csv` and config.json records
+  the shorter study in "extended_from". In one process (a sharded checkpoint is refused).
+
   Raises:
-    ValueError: a study that cannot run (`ReplayStudy.check`).
+    ValueError: a study that cannot run (`ReplayStudy.check`), or `extend` for DQN.
     engine.StudyMismatchError: the folder holds another study (nothing is touched).
   """
   out_dir = Path(out_dir)
   study.check()
+  if extend and study.agent not in EXTENDABLE_AGENTS:
+    raise ValueError(
+      f"--extend continues {' and '.join(a.upper() for a in EXTENDABLE_AGENTS)} studies only:"
+      f" {study.agent.upper()}'s exploration schedule spans its budget, so a longer budget"
+      " is another run"
+    )
+  shorter = shorter_budget_of(study)
 
   def write(out_dir: Path, outputs, evals) -> None:
     write_evals(out_dir / EVALS_FILE, study, np.asarray(evals))
 
   with engine.exclusive(out_dir):  # one writer per folder
+    existing = _written_study(out_dir)
+    extending = shorter(existing) and engine.has_checkpoint(out_dir)
+    if extending and not extend:
+      raise engine.StudyMismatchError(
+        f"{out_dir} holds this study at {existing['steps']:,} steps: add --extend to continue"
+        f" its agents to {study.steps:,}, or use another --out folder"
+      )
     engine.prepare_out_dir(
       out_dir,
       study.describe(),
@@ -509,7 +560,10 @@ def run(
       rerun=" ".join(_rerun_argv(study, out_dir)),
       versions=("rejax", "gymnax"),
       results_file=EVALS_FILE,
+      extends=shorter if extend else None,
     )
+    if extending and (out_dir / EVALS_FILE).exists():
+      (out_dir / EVALS_FILE).rename(out_dir / f"evals_{existing['steps']}_steps.csv")
     family = replay_family(study._replace(seeds=1, first_seed=0, nus=(math.inf,)))
     outcome = engine.run(
       family, study.agent_inputs(), out_dir, write, progress=progress, max_chunks=max_chunks
@@ -839,6 +893,9 @@ def main(argv: list[str] | None = None) -> int:
                  help="environment steps before the first update (rejax's fill_buffer;"
                  " default 2048)")  # fmt: skip
   r.add_argument("--out", type=Path, required=True)
+  r.add_argument("--extend", action="store_true",
+                 help="--out may hold this study at fewer --steps (SAC, TD3): continue its"
+                 " agents from their checkpoint to --steps")  # fmt: skip
   r.add_argument("--quiet", action="store_true", help="no progress line")
   from experiments import distributed
 
@@ -920,7 +977,7 @@ def main(argv: list[str] | None = None) -> int:
     eval_every=args.eval_every or max(1, args.steps // 10),
   )
   try:
-    path = run(study, args.out, progress=not args.quiet)
+    path = run(study, args.out, progress=not args.quiet, extend=args.extend)
   except ValueError as error:  # bad input, or a folder holding another study
     print(f"error: {error}", file=sys.stderr)
     return 2

@@ -242,6 +242,39 @@ def test_an_interrupted_study_resumes_to_the_same_csv(whole, tmp_path, monkeypat
   assert (tmp_path / "cut" / "evals.csv").read_bytes() == before
 
 
+def test_a_study_extended_to_a_longer_budget_is_the_study_run_to_it(whole, tmp_path, capsys):
+  """`--extend`: the tiny study at 512 steps, continued from its checkpoint to 768, writes
+  the evals.csv of the study run to 768 at once (its agents go on where they stopped); the
+  shorter budget's CSV is kept and config.json names it. Without --extend the folder is
+  refused, untouched, with the flag named; another study (tau) is refused even with it."""
+
+  def argv(**changed):
+    out = ["run", "--agent", "sac", "--task", "pendulum", "--out", str(tmp_path / "x"), "--quiet"]
+    for name, value in {**TINY, **changed}.items():
+      out += [f"--{name.replace('_', '-')}", str(value)]
+    return out
+
+  assert offpolicy.main(argv(steps=512)) == 0
+  folder = tmp_path / "x"
+  short = (folder / "evals.csv").read_bytes()
+  assert offpolicy.main(argv()) == 2
+  assert "add --extend to continue its agents to 768" in capsys.readouterr().err
+  assert (folder / "evals.csv").read_bytes() == short
+  assert offpolicy.main([*argv(tau=0.02), "--extend"]) == 2
+  assert "different study" in capsys.readouterr().err
+  assert offpolicy.main([*argv(), "--extend"]) == 0
+  assert (folder / "evals.csv").read_bytes() == whole.read_bytes()
+  assert (folder / "evals_512_steps.csv").read_bytes() == short
+  written = json.loads((folder / "config.json").read_text())
+  assert written["study"]["steps"] == 768
+  assert [s["steps"] for s in written["extended_from"]] == [512]
+  assert offpolicy.main([*argv(), "--extend"]) == 0  # the same command again: nothing to do
+  assert (folder / "evals.csv").read_bytes() == whole.read_bytes()
+  dqn = offpolicy.ReplayStudy("dqn", "cartpole_v1", 1024, 512, seeds=1)
+  with pytest.raises(ValueError, match="exploration schedule spans its budget"):
+    offpolicy.run(dqn, tmp_path / "dqn", extend=True)
+
+
 def test_the_engine_runs_rejax_own_steps_in_chunks(whole, tmp_path):
   """Chunked on the engine, the study is rejax's one-call `train`: every evaluation before
   the first update is the same to 6 digits (the replay buffer's contents included, through
