@@ -366,6 +366,13 @@ def test_holm_families_are_groups_so_a_joining_study_moves_no_other_groups_value
     joined = [r for r in measure_rows(both) if r["group"].task == "pendulum"]
     assert [r["p_holm"] for r in joined] == [r["p_holm"] for r in first]
     assert [r["verdict"] for r in joined] == [r["verdict"] for r in first]
+  longer_config = {"tau": 0.005, "steps": 16384}
+  longer = report.groups([report.Study(Path("longer"), alone[0].rows, longer_config)])
+  assert report.figure_names(alone + longer + other) == [
+    "offpolicy_sac_pendulum_corrupted_model_not_recorded.png",
+    "offpolicy_sac_pendulum_corrupted_model_not_recorded_16384_steps.png",  # a longer budget
+    "offpolicy_sac_halfcheetah_corrupted_model_not_recorded.png",
+  ]
   compared = report.comparisons(both)
   family = [r for r in compared if r["group"].task == "halfcheetah"]
   assert [r["p_holm"] for r in family] == pytest.approx(holm([r["p"] for r in family]))

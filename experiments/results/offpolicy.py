@@ -574,13 +574,25 @@ def write_report(root: Path) -> Path:
       f"| {c.get('compile_s', '—')} | {c.get('wall_s', '—')} "
       f"| {_shown(rate)} | {c.get('date', '—')} |"
     )
-  for g in all_groups:
-    figure = root / f"offpolicy_{g.name}.png"
+  for g, name in zip(all_groups, figure_names(all_groups), strict=True):
+    figure = root / name
     _figure(g, figure, levels.get(g.task))
     lines += ["", f"![{g.agent} on {g.task}, {g.outliers}]({figure.name})"]
   path = root / REPORT_FILE
   path.write_text("\n".join(lines) + "\n")
   return path
+
+
+def figure_names(all_groups: list[Group]) -> list[str]:
+  """Each group's figure file: `offpolicy_<name>.png`; groups of one name at other budgets
+  (a probe lengthened by `--extend`) add theirs, `_<steps>_steps`, all but the shortest."""
+  shortest = {}
+  for g in all_groups:
+    shortest[g.name] = min(shortest.get(g.name, g.steps), g.steps)
+  return [
+    f"offpolicy_{g.name}{'' if g.steps == shortest[g.name] else f'_{g.steps}_steps'}.png"
+    for g in all_groups
+  ]
 
 
 def _figure(group: Group, path: Path, levels: dict | None = None) -> None:
